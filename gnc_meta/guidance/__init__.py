@@ -1,0 +1,1 @@
+"""Guidance laws: DR/DV and the learned (MLP and GRU) policies."""

@@ -1,0 +1,1 @@
+"""Batched lander simulators."""

@@ -1,0 +1,84 @@
+"""Batched physics: thrust model, equations of motion, RK4 (paper Eqs. EQOM1a-c).
+
+All functions are pure and work on a batch (batch first): r, v are (N, 3),
+m is (N,), thrust is (N, 3) in newtons.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def clip_norm(thrust: torch.Tensor, low: float, high: float) -> torch.Tensor:
+    """Scale each row so that low <= |T| <= high, keeping its direction.
+
+    A zero command has no direction; it is given straight up (+z) so that the
+    engine still fires at T_min, as the norm clip implies thrust never falls
+    below T_min. (N, 3) -> (N, 3)."""
+    norm = thrust.norm(dim=-1, keepdim=True)
+    up = torch.zeros_like(thrust)
+    up[..., 2] = 1.0
+    direction = torch.where(norm > 0, thrust / norm.clamp_min(1e-300), up)
+    return direction * norm.clamp(low, high)
+
+
+def mars_thrust(action: torch.Tensor, scale: torch.Tensor, low: float, high: float) -> torch.Tensor:
+    """Commanded thrust T = a * T_max, norm-clipped, then the engine-failure
+    scale applied per axis and clipped again (REFERENCE, Mars environment).
+
+    action (N, 3) dimensionless; scale (N, 3) (ones when no failure) -> (N, 3) [N]."""
+    thrust = clip_norm(action * high, low, high)
+    return clip_norm(thrust * scale, low, high)
+
+
+def mass_flow(thrust: torch.Tensor, isp_s: float, g_ref: float) -> torch.Tensor:
+    """dm/dt = -|T| / (Isp g_ref), Eq. (EQOM1c). (N, 3) -> (N,)."""
+    return -thrust.norm(dim=-1) / (isp_s * g_ref)
+
+
+def rk4_step(r, v, m, thrust, mdot, accel_fn, dt: float, dry_mass: float):
+    """One RK4 step of r' = v, v' = T/m + accel_fn(r, v), m' = mdot (thrust held).
+
+    accel_fn(r, v) gives the non-thrust acceleration (N, 3). The mass is floored
+    at the dry mass. Returns (r, v, m) after dt."""
+
+    def deriv(ri, vi, mi):
+        return vi, thrust / mi.unsqueeze(-1) + accel_fn(ri, vi)
+
+    h = dt
+    k1r, k1v = deriv(r, v, m)
+    m_half = (m + 0.5 * h * mdot).clamp_min(dry_mass)
+    k2r, k2v = deriv(r + 0.5 * h * k1r, v + 0.5 * h * k1v, m_half)
+    k3r, k3v = deriv(r + 0.5 * h * k2r, v + 0.5 * h * k2v, m_half)
+    m_end = (m + h * mdot).clamp_min(dry_mass)
+    k4r, k4v = deriv(r + h * k3r, v + h * k3v, m_end)
+    r_new = r + (h / 6.0) * (k1r + 2 * k2r + 2 * k3r + k4r)
+    v_new = v + (h / 6.0) * (k1v + 2 * k2v + 2 * k3v + k4v)
+    return r_new, v_new, m_end
+
+
+def rk4_step_constant_accel(r, v, m, thrust, mdot, accel, dt: float, dry_mass: float):
+    """`rk4_step` for a non-thrust acceleration `accel` (N, 3) that is constant
+    over the step (Mars: gravity + a_env). The RK4 stages are then known in
+    closed form, so the same RK4 update costs a handful of tensor operations:
+
+        v+ = v + h c + T h/6 (1/m1 + 4/m2 + 1/m4)
+        r+ = r + h v + h^2/2 c + T h^2/6 (1/m1 + 2/m2)
+
+    with m1, m2, m4 the masses at the start, middle and end of the step."""
+    h = dt
+    inv1 = 1.0 / m
+    inv2 = 1.0 / (m + 0.5 * h * mdot).clamp_min(dry_mass)
+    m_end = (m + h * mdot).clamp_min(dry_mass)
+    inv4 = 1.0 / m_end
+    w_v = ((h / 6.0) * (inv1 + 4.0 * inv2 + inv4)).unsqueeze(-1)
+    w_r = ((h * h / 6.0) * (inv1 + 2.0 * inv2)).unsqueeze(-1)
+    v_new = v + h * accel + w_v * thrust
+    r_new = r + h * v + (0.5 * h * h) * accel + w_r * thrust
+    return r_new, v_new, m_end
+
+
+def glideslope_deg(v: torch.Tensor) -> torch.Tensor:
+    """Touchdown glideslope: elevation angle of the descent direction,
+    atan(|v_z| / |v_xy|) in degrees (90 = straight down). (N, 3) -> (N,)."""
+    return torch.rad2deg(torch.atan2(v[..., 2].abs(), v[..., :2].norm(dim=-1)))

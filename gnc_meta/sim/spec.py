@@ -1,0 +1,172 @@
+"""Parameters of the lander simulator, as frozen dataclasses.
+
+Every number from the paper is written once, in the defaults below, with the
+table or equation it comes from. An experiment is a `LanderSpec` built by
+replacing some of these defaults (see `gnc_meta/experiments/`). Where the paper
+is silent or disagrees with the authors' implementation the choice is a field
+and is listed in docs/fidelity.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+
+@dataclass(frozen=True)
+class UniformBox:
+    """Independent uniform draw per component: low[i] <= x[i] <= high[i]."""
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+
+    def __post_init__(self):
+        if len(self.low) != len(self.high):
+            raise ValueError("UniformBox low and high need the same length")
+        if any(lo > hi for lo, hi in zip(self.low, self.high)):
+            raise ValueError(f"UniformBox needs low <= high, got {self.low} > {self.high}")
+
+    @property
+    def dim(self) -> int:
+        return len(self.low)
+
+    def sample(self, n: int, generator: torch.Generator, dtype=torch.float64) -> torch.Tensor:
+        """(n, dim) draws, from `generator` only (never the global RNG)."""
+        low = torch.tensor(self.low, dtype=dtype)
+        high = torch.tensor(self.high, dtype=dtype)
+        u = torch.rand(n, self.dim, generator=generator, dtype=dtype)
+        return low + (high - low) * u
+
+
+def box(*pairs: tuple[float, float]) -> UniformBox:
+    """box((lo, hi), (lo, hi), ...) -> UniformBox."""
+    return UniformBox(tuple(float(p[0]) for p in pairs), tuple(float(p[1]) for p in pairs))
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """Lander propulsion and mass (paper, Mars 'Dynamics Model')."""
+
+    thrust_min_n: float = 2000.0  # [N] paper: thrust in [2000 N, 15000 N]
+    thrust_max_n: float = 15000.0  # [N]
+    isp_s: float = 225.0  # [s] paper; the authors' code used 210 s
+    g_ref_mps2: float = 9.8  # [m/s^2] paper, Eq. (EQOM1c)
+    dry_mass_kg: float = 200.0  # [kg] REFERENCE: mass floored at the dry mass
+    nominal_wet_mass_kg: float = 2000.0  # [kg] paper
+
+
+@dataclass(frozen=True)
+class InitialConditions:
+    """Paper Table 'Mars Lander Initial Conditions for Optimization'."""
+
+    position_m: UniformBox = box((0, 2000), (-1000, 1000), (2300, 2400))
+    velocity_mps: UniformBox = box((-70, -10), (-30, 30), (-90, -70))
+    mass_kg: UniformBox = box((1800, 2200))
+
+
+@dataclass(frozen=True)
+class EngineFailure:
+    """Experiment 1: with `probability` per episode, from t = 0, the x or the y
+    thrust component (50/50) is divided by `lateral_factor` and z by
+    `vertical_factor`; the result is clipped to the thrust range again."""
+
+    probability: float = 0.0
+    lateral_factor: float = 2.5  # paper tables use 2.5 (training in the paper: 2)
+    vertical_factor: float = 1.5
+
+
+@dataclass(frozen=True)
+class EstimateBias:
+    """Experiment 4: observed o_r = r + p_r |r|, o_v = v + p_v |v|.
+
+    The paper's formula is ambiguous about |.|; we follow the authors'
+    implementation: p_r, p_v drawn per episode and per axis, and |r| the
+    element-wise absolute value (`mode="per_axis"`). `mode="norm"` uses one
+    scalar p per episode times the vector norm instead.
+    """
+
+    position: UniformBox | None = None
+    velocity: UniformBox | None = None
+    mode: str = "per_axis"  # "per_axis" | "norm"
+
+    def __post_init__(self):
+        if self.mode not in ("per_axis", "norm"):
+            raise ValueError(f"EstimateBias.mode must be 'per_axis' or 'norm', got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class ShapingField:
+    """Target velocity field, paper Eqs. (vtarg1a-e); tau from Table 'Hyperparameter Settings'."""
+
+    tau1_s: float = 20.0
+    tau2_s: float = 100.0
+    aim_altitude_m: float = 15.0  # aim 15 m above the target
+    v_aim_high_mps: float = -2.0  # z-velocity aimed for above 15 m
+    v_aim_low_mps: float = -1.0  # below 15 m
+    piecewise: bool = True  # False: the asteroid's single-piece field
+    v0_mps: float | None = None  # None: |v| at episode start (paper's Mars choice)
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    """Paper Eq. (reward_func) with Table 'Hyperparameter Settings'.
+
+    `effort_scale_n` is the thrust penalty's unit: the paper does not give it;
+    the authors divide |T| by T_max (None means: use the vehicle's T_max).
+    """
+
+    alpha: float = -0.01  # velocity-tracking weight
+    beta: float = -0.05  # control-effort weight, on |T| / effort_scale_n
+    bias: float = 0.01  # the paper's gamma: constant per-step reward
+    bonus: float = 10.0  # the paper's eta
+    r_lim_m: float = 5.0
+    v_lim_mps: float = 2.0
+    glideslope_min_deg: float | None = 79.0  # None: no glideslope condition
+    effort_scale_n: float | None = None
+
+
+@dataclass(frozen=True)
+class TerminationSpec:
+    """REFERENCE: truncate at t > 100 s or when the range grows 500 m over its running minimum."""
+
+    time_limit_s: float = 100.0
+    divergence_m: float = 500.0
+
+
+@dataclass(frozen=True)
+class IntegrationSpec:
+    """RK4 step and navigation (action hold) period (paper, Mars 'Dynamics Model')."""
+
+    dt_s: float = 0.05
+    nav_period_s: float = 0.2
+
+    @property
+    def substeps(self) -> int:
+        n = round(self.nav_period_s / self.dt_s)
+        if abs(n * self.dt_s - self.nav_period_s) > 1e-9:
+            raise ValueError("nav_period_s must be a whole number of dt_s")
+        return n
+
+
+@dataclass(frozen=True)
+class LanderSpec:
+    """Everything that defines one simulated landing problem."""
+
+    gravity_mps2: tuple[float, float, float] = (0.0, 0.0, -3.7114)  # paper, Mars g
+    vehicle: VehicleSpec = field(default_factory=VehicleSpec)
+    initial: InitialConditions = field(default_factory=InitialConditions)
+    # a_env of Eq. (EQOM1b): per episode, per axis (paper: U(-0.2, 0.2) m/s^2)
+    disturbance_mps2: UniformBox = box((-0.2, 0.2), (-0.2, 0.2), (-0.2, 0.2))
+    # Beyond the paper's tables: gravity's z drawn per episode (None: fixed gravity_mps2).
+    gravity_z_mps2: UniformBox | None = None
+    engine_failure: EngineFailure = field(default_factory=EngineFailure)
+    bias: EstimateBias = field(default_factory=EstimateBias)
+    shaping: ShapingField = field(default_factory=ShapingField)
+    reward: RewardSpec = field(default_factory=RewardSpec)
+    termination: TerminationSpec = field(default_factory=TerminationSpec)
+    integration: IntegrationSpec = field(default_factory=IntegrationSpec)
+
+    @property
+    def effort_scale_n(self) -> float:
+        return self.reward.effort_scale_n or self.vehicle.thrust_max_n
