@@ -1,0 +1,145 @@
+"""Batched test evaluation: N episodes as one batch -> per-episode results + summary.
+
+Every controller is driven through the same interface (gnc_meta.guidance.base),
+and the initial conditions depend only on the seed, so every policy evaluated
+with the same seed meets exactly the same episodes.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+import torch
+
+from gnc_meta import io
+from gnc_meta.guidance.base import Controller
+from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim
+from gnc_meta.sim.spec import LanderSpec
+
+EPISODES_FILE = "episodes.csv.gz"
+SUMMARY_FILE = "summary.json"
+MANIFEST_FILE = "manifest.json"
+
+
+@dataclass
+class Evaluation:
+    episodes: pd.DataFrame  # one row per episode
+    summary: dict
+    wall_s: float
+    env_steps: int
+
+
+def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: int,
+                 on_step: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, int]:
+    """Run `episodes` test episodes as one batch; returns (per-episode table, env steps).
+
+    `on_step(finished)` is called after every navigation step with the number of
+    episodes that finished in it (for a progress bar)."""
+    generator = torch.Generator().manual_seed(seed)
+    sim = LanderSim(spec, episodes, generator)
+    start = sim.rows
+    cols = {
+        "r0": start.r.clone(), "v0": start.v.clone(),
+        "env_accel": start.env_accel.clone(), "thrust_scale": start.thrust_scale.clone(),
+        "bias_r": start.bias_r.clone(), "bias_v": start.bias_v.clone(),
+        "r_f": torch.full((episodes, 3), float("nan"), dtype=torch.float64),
+        "v_f": torch.full((episodes, 3), float("nan"), dtype=torch.float64),
+    }
+    scalars = {k: torch.full((episodes,), float("nan"), dtype=torch.float64)
+               for k in ("fuel_kg", "glideslope_deg", "time_s")}
+    outcome = torch.zeros(episodes, dtype=torch.int64)
+    success = torch.zeros(episodes, dtype=torch.bool)
+    steps = 0
+    state = controller.initial_state(episodes)
+    with torch.no_grad():
+        while len(sim):
+            action, state = controller.act(sim.observe(), state)
+            out = sim.step(action)
+            steps += len(sim)
+            done = out.done
+            if bool(done.any()):
+                stats = sim.terminal_stats(done)
+                ids = stats["episode"]
+                cols["r_f"][ids], cols["v_f"][ids] = stats["r"], stats["v"]
+                for key in scalars:
+                    scalars[key][ids] = stats[key]
+                outcome[ids] = out.outcome[done]
+                success[ids] = out.success[done]
+                sim.remove(done)
+                state = controller.keep(state, ~done)
+            if on_step is not None:
+                on_step(int(done.sum()))
+    table = {"episode": np.arange(episodes)}
+    for key, value in cols.items():
+        arr = value.numpy()
+        for i, axis in enumerate("xyz"):
+            table[f"{key}_{axis}"] = arr[:, i]
+    table["r_f_norm_m"] = cols["r_f"].norm(dim=-1).numpy()
+    table["v_f_norm_mps"] = cols["v_f"].norm(dim=-1).numpy()
+    table["mass0_kg"] = start.mass0.numpy()
+    for key, value in scalars.items():
+        table[key] = value.numpy()
+    table["outcome"] = [OUTCOME_NAMES[int(o)] for o in outcome]
+    table["success"] = success.numpy()
+    return pd.DataFrame(table), steps
+
+
+def stat(values: np.ndarray) -> dict[str, float]:
+    return {"mean": float(np.mean(values)), "sigma": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0,
+            "max": float(np.max(values)), "min": float(np.min(values))}
+
+
+def summarize(df: pd.DataFrame) -> dict:
+    """mean / sigma / max / min of |r_f|, |v_f|, fuel, glideslope, time; rates of each outcome."""
+    outcomes = df["outcome"].value_counts().to_dict()
+    return {
+        "episodes": int(len(df)),
+        "position_m": stat(df["r_f_norm_m"].to_numpy()),
+        "velocity_mps": stat(df["v_f_norm_mps"].to_numpy()),
+        "fuel_kg": stat(df["fuel_kg"].to_numpy()),
+        "glideslope_deg": stat(df["glideslope_deg"].to_numpy()),
+        "time_s": stat(df["time_s"].to_numpy()),
+        "success_rate": float(df["success"].mean()),
+        "outcomes": {name: int(outcomes.get(name, 0)) for name in OUTCOME_NAMES.values() if name != "running"},
+    }
+
+
+def evaluate(spec: LanderSpec, controller: Controller, episodes: int, seed: int,
+             on_step: Callable[[int], None] | None = None) -> Evaluation:
+    t0 = time.perf_counter()
+    df, steps = run_episodes(spec, controller, episodes, seed, on_step)
+    wall = time.perf_counter() - t0
+    return Evaluation(df, summarize(df), wall, steps)
+
+
+def save(result: Evaluation, out_dir: Path, config: dict) -> None:
+    """Write episodes, summary and manifest atomically under `out_dir`."""
+    io.ensure_dir(out_dir)
+    io.atomic_write(out_dir / EPISODES_FILE, lambda p: result.episodes.to_csv(
+        p, index=False, float_format="%.6g", compression="gzip"))
+    io.write_json(out_dir / SUMMARY_FILE, result.summary)
+    manifest = {
+        **config,
+        "code": io.code_version(),
+        "environment": io.environment(),
+        "timing": {
+            "wall_s": round(result.wall_s, 3),
+            "episodes_per_s": round(result.summary["episodes"] / result.wall_s, 1),
+            "env_steps": result.env_steps,
+            "env_steps_per_s": round(result.env_steps / result.wall_s, 1),
+            "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        },
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    io.write_json(out_dir / MANIFEST_FILE, manifest)
+
+
+def load_summary(out_dir: Path) -> dict | None:
+    path = out_dir / SUMMARY_FILE
+    return io.read_json(path) if path.exists() else None

@@ -1,0 +1,25 @@
+"""The registry of experiments: one `ExperimentSpec` per paper experiment."""
+
+from __future__ import annotations
+
+from gnc_meta.errors import UserError
+from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat
+from gnc_meta.experiments.mars import EXP1, EXP2, EXP4, MARS
+
+REGISTRY: dict[str, ExperimentSpec] = {spec.name: spec for spec in (MARS, EXP1, EXP2, EXP4)}
+
+
+class UnknownExperiment(UserError, ValueError):
+    pass
+
+
+def get(name: str) -> ExperimentSpec:
+    """The experiment called `name`; the error lists the valid names."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise UnknownExperiment(
+            f"unknown experiment {name!r}; valid experiments: {', '.join(REGISTRY)}") from None
+
+
+__all__ = ["REGISTRY", "ExperimentSpec", "PaperTables", "Stat", "UnknownExperiment", "get"]

@@ -1,0 +1,52 @@
+"""ExperimentSpec: one paper experiment = simulator parameters + the paper's numbers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from gnc_meta.guidance.drdv import DrdvConfig
+from gnc_meta.sim.spec import LanderSpec
+
+
+@dataclass(frozen=True)
+class Stat:
+    """mean, sigma, max of a terminal norm, as printed in the paper."""
+
+    mean: float
+    sigma: float
+    max: float
+
+
+@dataclass(frozen=True)
+class PaperTables:
+    """The paper's two tables for one experiment, keyed by our policy names."""
+
+    position_caption: str
+    velocity_caption: str
+    position_m: dict[str, Stat]
+    velocity: dict[str, Stat]  # in `velocity_unit`
+    velocity_unit: str = "m/s"  # the paper prints asteroid velocities in cm/s
+    labels: dict[str, str] = field(default_factory=dict)  # the paper's row names
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    name: str
+    description: str
+    sim: LanderSpec  # the environment the test tables use
+    policies: tuple[str, ...]  # the rows of the paper's tables, in order
+    paper: PaperTables | None = None
+    reproduces: str = ""  # which paper tables, in words
+    train_sim: LanderSpec | None = None  # None: train on `sim`
+    train_episodes: int = 30_000  # paper's budget (REFERENCE)
+    drdv: DrdvConfig | None = None  # None: DR/DV is not a baseline here
+
+    @property
+    def training_sim(self) -> LanderSpec:
+        return self.train_sim or self.sim
+
+
+def drdv_for(sim: LanderSpec) -> DrdvConfig:
+    """DR/DV with the nominal gravity and thrust limit of `sim` (paper: true mass at start)."""
+    return DrdvConfig(gravity_mps2=sim.gravity_mps2, thrust_max_n=sim.vehicle.thrust_max_n,
+                      nominal_mass_kg=sim.vehicle.nominal_wet_mass_kg)

@@ -1,0 +1,91 @@
+"""Mars powered descent experiments (paper: 'Mars Landing Environment', Experiments 1, 2, 4).
+
+Each experiment changes a few fields of the nominal `LanderSpec`; the paper's
+printed tables sit beside each spec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat, drdv_for
+from gnc_meta.sim.spec import EngineFailure, EstimateBias, LanderSpec, VehicleSpec, box
+
+NOMINAL = LanderSpec()
+
+MARS = ExperimentSpec(
+    name="mars",
+    description="Nominal Mars landing: a_env U(-0.2, 0.2) m/s^2, mass U(1800, 2200) kg",
+    sim=NOMINAL,
+    policies=("drdv", "mlp", "gru60"),
+    reproduces="none (baseline of the Mars experiments)",
+    drdv=drdv_for(NOMINAL),
+)
+
+# Experiment 1: T_max raised to 24 000 N; with p = 0.5 the x or y thrust is
+# divided by 2.5 and z by 1.5 (tables); the paper trained with 2 / 1.5.
+EXP1_TEST = replace(NOMINAL, vehicle=VehicleSpec(thrust_max_n=24000.0),
+                    engine_failure=EngineFailure(probability=0.5, lateral_factor=2.5, vertical_factor=1.5))
+EXP1 = ExperimentSpec(
+    name="exp1",
+    description="Mars landing with engine failure (p = 0.5; lateral / 2.5, vertical / 1.5)",
+    sim=EXP1_TEST,
+    train_sim=replace(EXP1_TEST, engine_failure=replace(EXP1_TEST.engine_failure, lateral_factor=2.0)),
+    policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
+    reproduces="Experiment 1 tables (exp1_pos, exp1_vel)",
+    drdv=drdv_for(EXP1_TEST),
+    paper=PaperTables(
+        position_caption="Experiment 1: Norm of Terminal Position (m)",
+        velocity_caption="Experiment 1: Norm of Terminal Velocity (m/s)",
+        position_m={"drdv": Stat(144.9, 227.5, 1322.9), "mlp": Stat(0.7, 0.3, 2.2),
+                    "gru1": Stat(0.9, 6.4, 511.2), "gru20": Stat(0.3, 0.2, 1.2),
+                    "gru60": Stat(0.3, 0.2, 1.3)},
+        velocity={"drdv": Stat(19.51, 19.90, 63.13), "mlp": Stat(1.00, 0.62, 4.76),
+                  "gru1": Stat(0.96, 0.74, 42.88), "gru20": Stat(0.98, 0.06, 1.15),
+                  "gru60": Stat(1.00, 0.06, 1.16)},
+    ),
+)
+
+# Experiment 2: Isp / 6 (225 / 6 = 37.5 s), wet / dry 2000 / 200 kg.
+EXP2_SIM = replace(NOMINAL, vehicle=VehicleSpec(isp_s=225.0 / 6.0))
+EXP2 = ExperimentSpec(
+    name="exp2",
+    description="Mars landing with high mass variation (Isp / 6, wet/dry 2000/200 kg)",
+    sim=EXP2_SIM,
+    policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
+    reproduces="Experiment 2 tables (exp2_pos, exp2_vel)",
+    drdv=drdv_for(EXP2_SIM),
+    paper=PaperTables(
+        position_caption="Experiment 2: Norm of Terminal Position (m)",
+        velocity_caption="Experiment 2: Norm of Terminal Velocity (m/s)",
+        position_m={"drdv": Stat(0.4, 1.5, 19.6), "mlp": Stat(0.7, 0.2, 3.7),
+                    "gru1": Stat(0.4, 0.1, 0.8), "gru20": Stat(0.6, 0.1, 1.0),
+                    "gru60": Stat(0.6, 0.2, 1.1)},
+        velocity={"drdv": Stat(0.63, 0.96, 5.39), "mlp": Stat(0.92, 0.26, 5.25),
+                  "gru1": Stat(0.98, 0.42, 6.48), "gru20": Stat(1.17, 0.07, 1.36),
+                  "gru60": Stat(1.06, 0.05, 1.21)},
+    ),
+)
+
+# Experiment 4: o_r = r + p_r |r|, o_v = v + p_v |v|, p ~ U(-0.1, 0.1) per episode.
+EXP4_SIM = replace(NOMINAL, bias=EstimateBias(position=box((-0.1, 0.1), (-0.1, 0.1), (-0.1, 0.1)),
+                                              velocity=box((-0.1, 0.1), (-0.1, 0.1), (-0.1, 0.1))))
+EXP4 = ExperimentSpec(
+    name="exp4",
+    description="Mars landing with state-estimate bias (p_r, p_v ~ U(-0.1, 0.1) per axis)",
+    sim=EXP4_SIM,
+    policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
+    reproduces="Experiment 4 tables (exp4_pos, exp4_vel)",
+    drdv=drdv_for(EXP4_SIM),
+    paper=PaperTables(
+        position_caption="Experiment 4: Norm of Terminal Position (m)",
+        velocity_caption="Experiment 4: Norm of Terminal Velocity (m/s)",
+        position_m={"drdv": Stat(0.1, 1.7, 75.7), "mlp": Stat(0.9, 0.3, 3.3),
+                    "gru1": Stat(0.6, 0.7, 59.6), "gru20": Stat(0.6, 1.9, 183.8),
+                    "gru60": Stat(0.5, 0.4, 5.5)},
+        velocity={"drdv": Stat(0.48, 0.93, 20.14), "mlp": Stat(1.11, 0.11, 1.48),
+                  "gru1": Stat(1.11, 0.24, 22.39), "gru20": Stat(1.40, 0.25, 22.26),
+                  "gru60": Stat(1.31, 0.12, 1.69)},
+        labels={"mlp": "MLP"},
+    ),
+)

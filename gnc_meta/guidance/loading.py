@@ -1,0 +1,52 @@
+"""Build the controller for (experiment, policy): DR/DV from its config, a
+learned policy from its checkpoint under results/<experiment>/<policy>/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gnc_meta.errors import UserError
+from gnc_meta.experiments import ExperimentSpec
+from gnc_meta.guidance.base import Controller
+from gnc_meta.guidance.catalog import PolicyId, parse_policy, sort_key
+from gnc_meta.guidance.drdv import DrdvController
+
+POLICY_FILE = "policy.pt"  # trained weights + observation scaler (written by training)
+
+
+class PolicyNotAvailable(UserError, LookupError):
+    pass
+
+
+def policy_path(results_dir: Path, experiment: str, policy: PolicyId) -> Path:
+    return results_dir / experiment / policy.name / POLICY_FILE
+
+
+def available_policies(spec: ExperimentSpec, results_dir: Path) -> list[str]:
+    """DR/DV where it is a baseline, plus every trained policy found on disk."""
+    names = ["drdv"] if spec.drdv is not None else []
+    root = results_dir / spec.name
+    if root.is_dir():
+        for sub in root.iterdir():
+            if (sub / POLICY_FILE).exists():
+                try:
+                    names.append(parse_policy(sub.name).name)
+                except ValueError:
+                    continue
+    return sorted(set(names), key=sort_key)
+
+
+def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path) -> Controller:
+    if policy.kind == "drdv":
+        if spec.drdv is None:
+            raise PolicyNotAvailable(f"DR/DV is not a baseline of {spec.name} (the paper compares none there)")
+        return DrdvController(spec.drdv)
+    path = policy_path(results_dir, spec.name, policy)
+    if not path.exists():
+        raise PolicyNotAvailable(
+            f"no trained {policy.name} policy for {spec.name} at {path}; "
+            f"run: gnc-meta train {spec.name} --policy {policy.kind}"
+            + (f" --steps {policy.steps}" if policy.steps else ""))
+    from gnc_meta.guidance.networks import load_policy  # torch-heavy; only when needed
+
+    return load_policy(path)

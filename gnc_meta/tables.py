@@ -1,0 +1,124 @@
+"""The paper's tables (terminal position and velocity norms) with our numbers beside the paper's."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from gnc_meta import evaluation, io
+from gnc_meta.errors import UserError
+from gnc_meta.experiments import ExperimentSpec
+from gnc_meta.guidance.catalog import UnknownPolicy, parse_policy, sort_key
+
+STATS = ("mean", "sigma", "max")
+VELOCITY_SCALE = {"m/s": 1.0, "cm/s": 100.0}
+
+
+class NothingEvaluated(UserError, LookupError):
+    pass
+
+
+@dataclass
+class Table:
+    quantity: str  # "position" | "velocity"
+    caption: str
+    unit: str
+    decimals: int
+    frame: pd.DataFrame  # rows: policies; columns: label, ours_*, paper_*, episodes
+
+
+def evaluated_policies(results_dir: Path, experiment: str) -> list[str]:
+    """Names of the policies with a saved evaluation of `experiment`."""
+    root = results_dir / experiment
+    found = []
+    if root.is_dir():
+        for sub in root.iterdir():
+            if (sub / evaluation.SUMMARY_FILE).exists():
+                try:
+                    found.append(parse_policy(sub.name).name)
+                except UnknownPolicy:
+                    continue
+    return sorted(found, key=sort_key)
+
+
+def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
+    ours = evaluated_policies(results_dir, spec.name)
+    if not ours:
+        raise NothingEvaluated(
+            f"nothing evaluated for {spec.name} in {results_dir}; run: gnc-meta evaluate {spec.name}")
+    paper = spec.paper
+    names = sorted(set(ours) | set(paper.position_m if paper else ()), key=sort_key)
+    unit = paper.velocity_unit if paper else "m/s"
+    tables = []
+    for quantity, key, scale, caption_default in (
+            ("position", "position_m", 1.0, f"{spec.name}: Norm of Terminal Position (m)"),
+            ("velocity", "velocity_mps", VELOCITY_SCALE[unit], f"{spec.name}: Norm of Terminal Velocity ({unit})")):
+        rows = []
+        for name in names:
+            summary = evaluation.load_summary(results_dir / spec.name / name)
+            label = (paper.labels.get(name) if paper else None) or parse_policy(name).label
+            row = {"policy": name, "label": label,
+                   "episodes": summary["episodes"] if summary else None}
+            for s in STATS:
+                row[f"ours_{s}"] = summary[key][s] * scale if summary else None
+            ref = None
+            if paper:
+                ref = (paper.position_m if quantity == "position" else paper.velocity).get(name)
+            for s in STATS:
+                row[f"paper_{s}"] = getattr(ref, s) if ref else None
+            rows.append(row)
+        caption = caption_default
+        if paper:
+            caption = paper.position_caption if quantity == "position" else paper.velocity_caption
+        decimals = 1 if quantity == "position" or unit == "cm/s" else 2
+        tables.append(Table(quantity, caption, "m" if quantity == "position" else unit, decimals,
+                            pd.DataFrame(rows).set_index("policy")))
+    return tables
+
+
+def _fmt(value, decimals: int) -> str:
+    return "--" if value is None or pd.isna(value) else f"{value:.{decimals}f}"
+
+
+def to_latex(spec: ExperimentSpec, tables: list[Table]) -> str:
+    """booktabs tables laid out like the paper's, with the paper's values beside ours."""
+    out = [f"% gnc-meta: {spec.name}; written by `gnc-meta table {spec.name} --latex`",
+           "% requires \\usepackage{booktabs}"]
+    for t in tables:
+        out += ["\\begin{table}[h]", "\\centering", f"\\caption{{{t.caption}}}",
+                f"\\label{{tab:gnc-meta-{spec.name}-{t.quantity}}}",
+                "\\begin{tabular}{l rrr rrr}", "\\toprule",
+                " & \\multicolumn{3}{c}{gnc-meta} & \\multicolumn{3}{c}{paper} \\\\",
+                "\\cmidrule(lr){2-4} \\cmidrule(lr){5-7}",
+                "Statistic & $\\mu$ & $\\sigma$ & max & $\\mu$ & $\\sigma$ & max \\\\", "\\midrule"]
+        for _, row in t.frame.iterrows():
+            cells = [_fmt(row[f"ours_{s}"], t.decimals) for s in STATS]
+            cells += [_fmt(row[f"paper_{s}"], t.decimals) for s in STATS]
+            out.append(f"{row['label']} & " + " & ".join(cells) + " \\\\")
+        out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
+    return "\n".join(out)
+
+
+def to_csv_frame(tables: list[Table]) -> pd.DataFrame:
+    parts = []
+    for t in tables:
+        frame = t.frame.reset_index()
+        frame.insert(0, "unit", t.unit)
+        frame.insert(0, "quantity", t.quantity)
+        parts.append(frame)
+    return pd.concat(parts, ignore_index=True)
+
+
+def write_latex(spec: ExperimentSpec, tables: list[Table], results_dir: Path) -> Path:
+    path = results_dir / spec.name / "table.tex"
+    io.write_text(path, to_latex(spec, tables))
+    return path
+
+
+def write_csv(tables: list[Table], spec: ExperimentSpec, results_dir: Path) -> Path:
+    path = results_dir / spec.name / "table.csv"
+    frame = to_csv_frame(tables)
+    io.atomic_write(path, lambda p: frame.to_csv(p, index=False, float_format="%.6g"))
+    return path
