@@ -156,5 +156,237 @@ def table(
             console.print(f"wrote {tables.write_csv(built, spec, results_dir)}")
 
 
+# ----- training --------------------------------------------------------------
+
+def resolve_policy(policy: Optional[str], steps: Optional[int]):
+    """--policy mlp|gru|drdv with --steps T -> PolicyId (None: no policy chosen)."""
+    from gnc_meta.guidance.catalog import PolicyId, parse_policy
+
+    if steps is not None and steps < 1:
+        raise UserError(f"--steps must be a positive integer (the GRU unroll length), got {steps}")
+    if policy is None:
+        return PolicyId("gru", steps) if steps is not None else None
+    kind = policy.strip().lower()
+    if kind == "gru":
+        if steps is None:
+            raise UserError("--policy gru needs --steps T (the unroll length, e.g. --steps 20)")
+        return PolicyId("gru", steps)
+    pid = parse_policy(kind)
+    if steps is not None and pid.kind != "gru":
+        raise UserError(f"--steps applies to GRU policies only, not {pid.name}")
+    return pid
+
+
+def _train_progress(total_updates: int):
+    from rich.progress import TaskProgressColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
+                    TextColumn("{task.fields[episodes]:>6} ep  {task.fields[rate]:.2f} upd/s"),
+                    TimeRemainingColumn(), TextColumn("{task.fields[info]}"), console=console)
+
+
+def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restart: bool,
+             results_dir: Path, threads: int):
+    import time
+
+    import torch
+
+    from gnc_meta.learning.train import config_for, train
+
+    if episodes is not None:
+        positive("--episodes", episodes)
+    positive("--threads", threads)
+    torch.set_num_threads(threads)
+    cfg = config_for(pid, episodes, spec)
+    start = time.perf_counter()
+    with _train_progress(cfg.updates) as bar:
+        task = bar.add_task(f"train {spec.name} {pid.name}", total=cfg.updates, episodes=0, rate=0.0, info="")
+
+        def on_update(row):
+            elapsed = time.perf_counter() - start
+            info = (f"|r_f| {row['r_mean']:.1f}/{row['r_max']:.1f} m  |v_f| {row['v_mean']:.2f}/{row['v_max']:.2f} m/s  "
+                    f"KL {row['kl']:.1e} clip {row['clip']:.3f}")
+            bar.update(task, completed=row["update"], episodes=row["episodes"],
+                       rate=bar.tasks[task].completed / max(elapsed, 1e-9), info=info)
+
+        try:
+            result = train(spec, pid, cfg, seed, results_dir, resume=resume, restart=restart, on_update=on_update)
+        except KeyboardInterrupt:
+            err_console.print("interrupted: checkpoint saved; continue with --resume")
+            raise typer.Exit(130) from None
+    if result.skipped:
+        console.print(f"{spec.name} {pid.name}: a finished checkpoint of this configuration exists "
+                      f"({result.out_dir}); not retraining (pass --restart to retrain)")
+    else:
+        console.print(f"{spec.name} {pid.name}: {result.updates} updates, {result.episodes} episodes "
+                      f"in {result.wall_s / 60:.1f} min -> {result.out_dir}")
+    return result
+
+
+def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path):
+    from gnc_meta import evaluation
+    from gnc_meta.guidance.loading import load_controller
+    from gnc_meta.io import to_jsonable
+
+    controller = load_controller(spec, pid, results_dir)
+    with _progress() as bar:
+        task = bar.add_task(f"{spec.name} {pid.name}", total=episodes)
+        result = evaluation.evaluate(spec.sim, controller, episodes, seed,
+                                     on_step=lambda k: bar.advance(task, k))
+    config = {"experiment": spec.name, "policy": pid.name, "episodes": episodes, "seed": seed,
+              "sim": to_jsonable(spec.sim), "controller": to_jsonable(getattr(controller, "config", None))}
+    evaluation.save(result, results_dir / spec.name / pid.name, config)
+    s = result.summary
+    console.print(
+        f"  |r_f| {s['position_m']['mean']:.2f}/{s['position_m']['sigma']:.2f}/{s['position_m']['max']:.2f} m  "
+        f"|v_f| {s['velocity_mps']['mean']:.3f}/{s['velocity_mps']['sigma']:.3f}/{s['velocity_mps']['max']:.3f} m/s  "
+        f"success {100 * s['success_rate']:.1f} %  ({result.wall_s:.1f} s, {episodes / result.wall_s:,.0f} episodes/s)")
+    return result
+
+
+TRAIN_EPISODES = typer.Option(None, "--episodes", help="Training budget in episodes (default: the paper's, 30,000).")
+SEED = typer.Option(0, "--seed", help="Seed of training (and of the test episodes).")
+STEPS = typer.Option(None, "--steps", help="Train a GRU (meta-RL) policy unrolled T steps (implies --policy gru).")
+POLICY = typer.Option(None, "--policy", help="mlp (the paper's RL), gru (with --steps) or drdv.")
+RESUME = typer.Option(False, "--resume", help="Continue an interrupted training from its last checkpoint.")
+RESTART = typer.Option(False, "--restart", help="Discard an existing checkpoint and train from scratch.")
+THREADS = typer.Option(1, "--threads", help="Torch CPU threads (1 is fastest for these small networks).")
+EVAL_EPISODES = typer.Option(10_000, "--eval-episodes", help="Test episodes after training (the paper: 10,000).")
+
+
+@app.command("train")
+@user_errors
+def train_command(
+    experiment: str = typer.Argument(..., help="Experiment to train on."),
+    policy: Optional[str] = POLICY, steps: Optional[int] = STEPS, episodes: Optional[int] = TRAIN_EPISODES,
+    seed: int = SEED, resume: bool = RESUME, restart: bool = RESTART, threads: int = THREADS,
+    results_dir: Path = RESULTS_DIR,
+):
+    """Train one policy (no evaluation). Checkpoints go to RESULTS_DIR/<experiment>/<policy>/."""
+    spec = experiments.get(experiment)
+    pid = resolve_policy(policy, steps)
+    if pid is None:
+        raise UserError("choose a policy: --policy mlp, or --steps T for a T-step GRU")
+    do_train(spec, pid, episodes, seed, resume, restart, results_dir, threads)
+
+
+run_app = typer.Typer(help="Train, evaluate and tabulate one paper experiment (one subcommand per experiment).",
+                      no_args_is_help=True)
+app.add_typer(run_app, name="run")
+
+
+def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir):
+    """Train (if needed) and evaluate the chosen policy, or every row of the paper's table; refresh the table."""
+    from gnc_meta import tables
+    from gnc_meta.guidance.catalog import parse_policy
+
+    positive("--eval-episodes", eval_episodes)
+    pid = resolve_policy(policy, steps)
+    rows = [pid] if pid is not None else [parse_policy(name) for name in spec.policies]
+    for row in rows:
+        if row.learned:
+            do_train(spec, row, episodes, seed, resume, restart, results_dir, threads)
+        do_evaluate(spec, row, eval_episodes, seed, results_dir)
+    built = tables.build(spec, results_dir)
+    tables.write_csv(built, spec, results_dir)
+    tables.write_latex(spec, built, results_dir)
+    table(experiment=[spec.name], latex=False, csv=False, results_dir=results_dir)
+
+
+def variant(spec, **changes):
+    """`spec` with some simulator fields changed; results go to a directory named after the changes."""
+    from dataclasses import replace
+
+    changed = {k: v for k, v in changes.items() if v is not None}
+    if not changed:
+        return spec
+    sims = []
+    for sim in (spec.sim, spec.training_sim):
+        for key, value in changed.items():
+            sim = SIM_OPTIONS[key](sim, value)
+        sims.append(sim)
+    suffix = ",".join(f"{k}={v:g}" for k, v in sorted(changed.items()))
+    return replace(spec, name=f"{spec.name}@{suffix}", sim=sims[0], train_sim=sims[1])
+
+
+def _with_failure(sim, **kw):
+    from dataclasses import replace
+
+    return replace(sim, engine_failure=replace(sim.engine_failure, **kw))
+
+
+def _with_bias(sim, p):
+    from dataclasses import replace
+
+    from gnc_meta.sim.spec import box
+
+    b = box(*[(-p, p)] * 3)
+    return replace(sim, bias=replace(sim.bias, position=b, velocity=b))
+
+
+def _with_isp(sim, isp):
+    from dataclasses import replace
+
+    return replace(sim, vehicle=replace(sim.vehicle, isp_s=isp))
+
+
+SIM_OPTIONS = {
+    "lateral_factor": lambda sim, v: _with_failure(sim, lateral_factor=v),
+    "vertical_factor": lambda sim, v: _with_failure(sim, vertical_factor=v),
+    "failure_prob": lambda sim, v: _with_failure(sim, probability=v),
+    "isp": _with_isp,
+    "bias": _with_bias,
+}
+
+
+def _shared_run_help(name: str) -> str:
+    spec = experiments.get(name)
+    return (f"{spec.description}. Reproduces {spec.reproduces}. With no policy chosen, trains and "
+            "evaluates every row of the paper's table.")
+
+
+def _register_run(name: str, extra_options: dict):
+    """Add `gnc-meta run NAME` with the shared options plus the experiment's own."""
+    import inspect
+
+    def command(policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir, **extra):
+        for key, value in extra.items():
+            if value is not None and key != "failure_prob" and value <= 0:
+                raise UserError(f"--{key.replace('_', '-')} must be positive, got {value}")
+        spec = variant(experiments.get(name), **extra)
+        run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir)
+
+    params = [
+        inspect.Parameter("policy", inspect.Parameter.KEYWORD_ONLY, default=POLICY, annotation=Optional[str]),
+        inspect.Parameter("steps", inspect.Parameter.KEYWORD_ONLY, default=STEPS, annotation=Optional[int]),
+        inspect.Parameter("episodes", inspect.Parameter.KEYWORD_ONLY, default=TRAIN_EPISODES, annotation=Optional[int]),
+        inspect.Parameter("seed", inspect.Parameter.KEYWORD_ONLY, default=SEED, annotation=int),
+        inspect.Parameter("resume", inspect.Parameter.KEYWORD_ONLY, default=RESUME, annotation=bool),
+        inspect.Parameter("restart", inspect.Parameter.KEYWORD_ONLY, default=RESTART, annotation=bool),
+        inspect.Parameter("threads", inspect.Parameter.KEYWORD_ONLY, default=THREADS, annotation=int),
+        inspect.Parameter("eval_episodes", inspect.Parameter.KEYWORD_ONLY, default=EVAL_EPISODES, annotation=int),
+        inspect.Parameter("results_dir", inspect.Parameter.KEYWORD_ONLY, default=RESULTS_DIR, annotation=Path),
+    ] + [inspect.Parameter(key, inspect.Parameter.KEYWORD_ONLY, default=opt, annotation=Optional[float])
+         for key, opt in extra_options.items()]
+    command.__signature__ = inspect.Signature(params)
+    command.__name__ = f"run_{name}"
+    command.__doc__ = _shared_run_help(name)
+    run_app.command(name)(user_errors(command))
+
+
+_register_run("mars", {})
+_register_run("exp1", {
+    "lateral_factor": typer.Option(None, "--lateral-factor", help="Divisor of the failed x or y thrust (paper tables: 2.5; training: 2)."),
+    "vertical_factor": typer.Option(None, "--vertical-factor", help="Divisor of the z thrust on failure (paper: 1.5)."),
+    "failure_prob": typer.Option(None, "--failure-prob", help="Probability of an engine failure per episode (paper: 0.5)."),
+})
+_register_run("exp2", {
+    "isp": typer.Option(None, "--isp", help="Specific impulse in s (paper: 225 / 6 = 37.5)."),
+})
+_register_run("exp4", {
+    "bias": typer.Option(None, "--bias", help="Half-width of the per-axis bias fractions p_r, p_v (paper: 0.1)."),
+})
+
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(app())

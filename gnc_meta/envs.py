@@ -1,0 +1,348 @@
+"""Gymnasium environments on top of the batched `LanderSim`.
+
+* `LanderEnv(spec)`: one episode at a time (a `LanderSim` with one row).
+* `LanderVectorEnv(spec, num_envs)`: `num_envs` episodes as the rows of ONE
+  batched `LanderSim`, with same-step autoreset.
+
+Both speak the paper's interface: the action is the commanded thrust divided by
+T_max (the simulator clips its norm to [T_min, T_max], so the action space is
+unbounded), and the observation is the paper's feature vector
+`[v - v_targ (3), z, t_go]` (`LanderSim.observe().vector`), as float32. The
+simulator itself runs in float64. The reward is the sum of the two streams of
+`StepOutput` (dense shaping + landing bonus); both are also in `info`.
+
+Every experiment of `gnc_meta.experiments.REGISTRY` is registered as
+`gnc_meta/<Name>-v0` (mars -> gnc_meta/Mars-v0, exp1 -> gnc_meta/Exp1-v0) when
+this module is imported; `gymnasium.make("gnc_meta/Exp1-v0")` gives the test
+environment of the experiment and `gymnasium.make("gnc_meta/Exp1-v0",
+train=True)` its training environment. `gymnasium.make_vec("gnc_meta/Exp1-v0",
+num_envs=n)` builds a `LanderVectorEnv` (the registered vector entry point).
+Without importing gnc_meta.envs first, use the module-qualified id
+`gymnasium.make("gnc_meta.envs:gnc_meta/Exp1-v0")`.
+
+Terminal statistics (the `info` of the last step of an episode) use the column
+names of `gnc_meta.evaluation.run_episodes`: r_f, v_f (3-vectors), r_f_norm_m,
+v_f_norm_mps, fuel_kg, glideslope_deg, time_s, success, outcome.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from gnc_meta import experiments
+from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim, Observation, Rows, StepOutput
+from gnc_meta.sim.spec import LanderSpec
+
+# initial_state keys -> shape of one episode's value ((): scalar)
+INITIAL_STATE_KEYS: dict[str, tuple[int, ...]] = {
+    "r": (3,), "v": (3,), "m": (),
+    "env_accel": (3,), "thrust_scale": (3,), "bias_r": (3,), "bias_v": (3,),
+}
+RESET_OPTION_KEYS = ("initial_state",)
+TERMINAL_KEYS = ("r_f", "v_f", "r_f_norm_m", "v_f_norm_mps", "fuel_kg", "glideslope_deg",
+                 "time_s", "success", "outcome")
+
+
+def _observation_space() -> spaces.Box:
+    return spaces.Box(-np.inf, np.inf, (LanderSim.obs_dim,), np.float32)
+
+
+def _action_space() -> spaces.Box:
+    # Unbounded: the simulator norm-clips thrust to [T_min, T_max]; DR/DV's
+    # commands routinely exceed |a| = 1 and must reach the simulator unchanged.
+    return spaces.Box(-np.inf, np.inf, (LanderSim.act_dim,), np.float32)
+
+
+def _torch_generator(np_random: np.random.Generator) -> torch.Generator:
+    """A torch.Generator seeded from the env's `np_random` (gymnasium's seeding convention)."""
+    seed = int(np_random.integers(0, 2**63 - 1, dtype=np.int64))
+    return torch.Generator().manual_seed(seed)
+
+
+def _check_options(options: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The `initial_state` dict of reset options (None if not given); rejects unknown keys."""
+    if not options:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"reset options must be a dict, got {type(options).__name__}")
+    unknown = sorted(set(options) - set(RESET_OPTION_KEYS))
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; valid options: {list(RESET_OPTION_KEYS)}")
+    state = options.get("initial_state")
+    if state is None:
+        return None
+    if not isinstance(state, dict):
+        raise ValueError(f"options['initial_state'] must be a dict, got {type(state).__name__}")
+    unknown = sorted(set(state) - set(INITIAL_STATE_KEYS))
+    if unknown:
+        raise ValueError(f"unknown initial_state key(s) {unknown}; valid keys: {list(INITIAL_STATE_KEYS)} "
+                         "(r, v: m and m/s; m: kg; env_accel: a_env + gravity, m/s^2; "
+                         "thrust_scale: per-axis thrust multiplier; bias_r, bias_v: estimate bias p)")
+    return state
+
+
+def apply_initial_state(rows: Rows, state: dict[str, Any], spec: LanderSpec) -> None:
+    """Overwrite freshly sampled `rows` (N rows) with the values in `state`, in place.
+
+    Each value is one episode's value (shape (3,) or scalar), used for every
+    row, or one value per row (shape (N, 3) or (N,)). Derived fields follow:
+    m sets mass0; v sets v0 = |v| (unless spec.shaping.v0_mps fixes it); r sets
+    range_min = |r|. Keys not given keep their random draw, so a partial
+    override leaves the other draws exactly as an un-overridden reset with the
+    same seed would have them."""
+    n = len(rows)
+    values = {}
+    for key, value in state.items():
+        shape = INITIAL_STATE_KEYS[key]
+        try:
+            arr = torch.as_tensor(np.asarray(value, dtype=np.float64))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"initial_state[{key!r}] must be numeric, got {value!r}") from e
+        if tuple(arr.shape) == shape:
+            arr = arr.expand(n, *shape)
+        elif tuple(arr.shape) != (n, *shape):
+            want = f"{shape or 'a scalar'}" + (f" or {(n, *shape)}" if n > 1 else "")
+            raise ValueError(f"initial_state[{key!r}] must have shape {want}, got {tuple(arr.shape)}")
+        if not bool(torch.isfinite(arr).all()):
+            raise ValueError(f"initial_state[{key!r}] must be finite, got {value!r}")
+        values[key] = arr.to(rows.r.dtype).clone()
+    if "m" in values and bool((values["m"] <= 0).any()):
+        raise ValueError(f"initial_state['m'] must be positive, got {state['m']!r}")
+    for key, arr in values.items():
+        setattr(rows, key, arr)
+    if "m" in values:
+        rows.mass0 = values["m"].clone()
+    if "v" in values and spec.shaping.v0_mps is None:
+        rows.v0 = values["v"].norm(dim=-1)
+    if "r" in values:
+        rows.range_min = values["r"].norm(dim=-1)
+    rows.t = torch.zeros_like(rows.t)
+
+
+def _terminal_info(sim: LanderSim, out: StepOutput, mask: torch.Tensor) -> dict[str, Any]:
+    """Terminal statistics of the rows in `mask`, batched (numpy, first axis = rows)."""
+    stats = sim.terminal_stats(mask)
+    r, v = stats["r"], stats["v"]
+    return {
+        "r_f": r.numpy().copy(), "v_f": v.numpy().copy(),
+        "r_f_norm_m": r.norm(dim=-1).numpy().copy(),
+        "v_f_norm_mps": v.norm(dim=-1).numpy().copy(),
+        "fuel_kg": stats["fuel_kg"].numpy().copy(),
+        "glideslope_deg": stats["glideslope_deg"].numpy().copy(),
+        "time_s": stats["time_s"].numpy().copy(),
+        "success": out.success[mask].numpy().copy(),
+        "outcome": np.array([OUTCOME_NAMES[int(o)] for o in out.outcome[mask]], dtype=object),
+    }
+
+
+class LanderEnv(gymnasium.Env):
+    """One landing episode of `spec` (a `LanderSpec`) per reset.
+
+    Observation: float32 (5,) `[v - v_targ, z, t_go]`. Action: (3,) thrust / T_max,
+    unbounded (the simulator norm-clips). Reward: reward_shaping + reward_terminal.
+    terminated: touchdown (z < 0); truncated: time limit or divergence.
+
+    `reset(seed, options={"initial_state": {...}})` replays a chosen initial
+    condition; keys r (3), v (3), m (scalar), env_accel (3; a_env + gravity),
+    thrust_scale (3), bias_r (3), bias_v (3); missing keys are drawn at random.
+
+    The full `Observation` (navigation estimate and initial mass that DR/DV
+    needs) is `env.unwrapped.sim.observe()`; the true state is `env.unwrapped.sim.rows`.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, spec: LanderSpec, render_mode: str | None = None):
+        if render_mode is not None:
+            raise ValueError(f"LanderEnv has no render modes, got render_mode={render_mode!r}")
+        super().__init__()
+        # `self.spec` is gymnasium's EnvSpec (set by gymnasium.make); keep ours apart.
+        self.lander_spec = spec
+        self.observation_space = _observation_space()
+        self.action_space = _action_space()
+        self.render_mode = None
+        self.sim: LanderSim | None = None
+        self._done = True
+
+    def _obs(self) -> np.ndarray:
+        return self.sim.observe().vector[0].to(torch.float32).numpy()
+
+    def observation(self) -> Observation:
+        """The full observation of the current state (what batched controllers take)."""
+        if self.sim is None:
+            raise RuntimeError("call reset() before observation()")
+        return self.sim.observe()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        state = _check_options(options)
+        sim = LanderSim(self.lander_spec, 1, _torch_generator(self.np_random))
+        if state:
+            apply_initial_state(sim.rows, state, self.lander_spec)
+        self.sim = sim
+        self._done = False
+        return self._obs(), {}
+
+    def step(self, action):
+        if self.sim is None or self._done:
+            raise RuntimeError("the episode is over (or never started): call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (LanderSim.act_dim,):
+            raise ValueError(f"action must have shape ({LanderSim.act_dim},), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action must be finite, got {a}")
+        out = self.sim.step(torch.from_numpy(a).unsqueeze(0))
+        shaping, terminal = float(out.reward_shaping[0]), float(out.reward_terminal[0])
+        terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
+        info: dict[str, Any] = {"reward_shaping": shaping, "reward_terminal": terminal}
+        if terminated or truncated:
+            self._done = True
+            stats = _terminal_info(self.sim, out, out.done)
+            info.update({
+                "r_f": stats["r_f"][0], "v_f": stats["v_f"][0],
+                "r_f_norm_m": float(stats["r_f_norm_m"][0]),
+                "v_f_norm_mps": float(stats["v_f_norm_mps"][0]),
+                "fuel_kg": float(stats["fuel_kg"][0]),
+                "glideslope_deg": float(stats["glideslope_deg"][0]),
+                "time_s": float(stats["time_s"][0]),
+                "success": bool(stats["success"][0]),
+                "outcome": str(stats["outcome"][0]),
+            })
+        return self._obs(), shaping + terminal, terminated, truncated, info
+
+
+class LanderVectorEnv(VectorEnv):
+    """`num_envs` episodes of `spec` as the rows of one batched `LanderSim`.
+
+    Autoreset is SAME_STEP: when rows finish, `step` returns the new episodes'
+    first observations in their place and, for the finished rows only,
+
+    * `infos["final_obs"]`: object array (num_envs,), the last observation
+      (float32 (5,)) of each finished row, None elsewhere; `infos["_final_obs"]`
+      the mask of finished rows (as gymnasium's SyncVectorEnv);
+    * `infos["final_info"]`: dict of batched arrays, the terminal statistics
+      (keys as `LanderEnv`'s last info), with `infos["final_info"]["_<key>"]`
+      masks; values of unfinished rows are zeros / None.
+
+    The reward, terminated and truncated returned for a finished row belong to
+    the episode that just finished. Every step `infos` also has
+    reward_shaping and reward_terminal, (num_envs,) float64 arrays.
+
+    `reset(options={"initial_state": {...}})` takes the same keys as
+    `LanderEnv`, with one value for every row or one per row ((num_envs, 3) /
+    (num_envs,)); autoreset rows are always drawn at random.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, spec: LanderSpec, num_envs: int, render_mode: str | None = None):
+        if render_mode is not None:
+            raise ValueError(f"LanderVectorEnv has no render modes, got render_mode={render_mode!r}")
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.lander_spec = spec
+        self.num_envs = int(num_envs)
+        self.single_observation_space = _observation_space()
+        self.single_action_space = _action_space()
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = None
+        self.sim: LanderSim | None = None
+
+    def _obs(self) -> np.ndarray:
+        return self.sim.observe().vector.to(torch.float32).numpy()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        state = _check_options(options)
+        sim = LanderSim(self.lander_spec, self.num_envs, _torch_generator(self.np_random))
+        if state:
+            apply_initial_state(sim.rows, state, self.lander_spec)
+        self.sim = sim
+        return self._obs(), {}
+
+    def step(self, actions):
+        if self.sim is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, LanderSim.act_dim):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {LanderSim.act_dim}), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError("actions must be finite")
+        out = self.sim.step(torch.from_numpy(a))
+        done = out.done
+        everyone = np.ones(self.num_envs, dtype=bool)
+        infos: dict[str, Any] = {
+            "reward_shaping": out.reward_shaping.numpy().copy(), "_reward_shaping": everyone,
+            "reward_terminal": out.reward_terminal.numpy().copy(), "_reward_terminal": everyone.copy(),
+        }
+        if bool(done.any()):
+            mask = done.numpy().copy()
+            idx = np.flatnonzero(mask)
+            last_obs = self._obs()
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in idx:
+                final_obs[i] = last_obs[i].copy()
+            final_info: dict[str, Any] = {}
+            for key, value in _terminal_info(self.sim, out, done).items():
+                if value.dtype == object:
+                    full = np.full(self.num_envs, None, dtype=object)
+                else:
+                    full = np.zeros((self.num_envs, *value.shape[1:]), dtype=value.dtype)
+                full[idx] = value
+                final_info[key], final_info[f"_{key}"] = full, mask.copy()
+            infos.update({"final_obs": final_obs, "_final_obs": mask.copy(),
+                          "final_info": final_info, "_final_info": mask.copy()})
+            self.sim.reset_rows(done)
+        reward = (out.reward_shaping + out.reward_terminal).numpy().copy()
+        return (self._obs(), reward, out.terminated.numpy().copy(), out.truncated.numpy().copy(), infos)
+
+
+# ----- registration --------------------------------------------------------
+def env_id(experiment: str) -> str:
+    """gnc_meta/<Name>-v0 for an experiment name (mars -> gnc_meta/Mars-v0)."""
+    return f"gnc_meta/{experiment.capitalize()}-v0"
+
+
+def _lander_spec(experiment: str, train: bool) -> LanderSpec:
+    exp = experiments.get(experiment)
+    return exp.training_sim if train else exp.sim
+
+
+def make_env(experiment: str, train: bool = False, render_mode: str | None = None) -> LanderEnv:
+    """LanderEnv of an experiment: its test environment, or its training one if `train`."""
+    return LanderEnv(_lander_spec(experiment, train), render_mode=render_mode)
+
+
+def make_vector_env(experiment: str, num_envs: int, train: bool = False,
+                    render_mode: str | None = None) -> LanderVectorEnv:
+    """LanderVectorEnv of an experiment (test environment, or training one if `train`)."""
+    return LanderVectorEnv(_lander_spec(experiment, train), num_envs, render_mode=render_mode)
+
+
+def register_envs() -> list[str]:
+    """Register gnc_meta/<Name>-v0 for every experiment; ids already registered are skipped.
+    Returns the ids of all the experiments."""
+    ids = []
+    for name in experiments.REGISTRY:
+        eid = env_id(name)
+        ids.append(eid)
+        if eid in gymnasium.registry:
+            continue
+        gymnasium.register(id=eid, entry_point="gnc_meta.envs:make_env",
+                           vector_entry_point="gnc_meta.envs:make_vector_env",
+                           kwargs={"experiment": name})
+    return ids
+
+
+register_envs()
+
+__all__ = ["LanderEnv", "LanderVectorEnv", "apply_initial_state", "env_id", "make_env",
+           "make_vector_env", "register_envs", "INITIAL_STATE_KEYS", "TERMINAL_KEYS"]

@@ -1,0 +1,324 @@
+"""PPO as the paper describes it (section 'Meta-RL Problem Formulation'), with the
+authors' choices where it is silent (REFERENCE: 'PPO and networks').
+
+Rollouts of `episodes_per_update` episodes run in lockstep on the batched
+simulator, so the buffer is naturally time-major and padded: (L, E, ...) with
+a mask of the steps each episode actually took.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from gnc_meta.guidance.networks import ObsScaler, PolicyNet, ValueNet
+from gnc_meta.sim.lander import LanderSim
+from gnc_meta.sim.spec import LanderSpec
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every hyper-parameter of training; defaults are the paper's / the authors' values."""
+
+    episodes: int = 30_000
+    """Training budget in episodes (paper: 30,000 for exp1, 2, 4, 5)."""
+    episodes_per_update: int = 30
+    """Episodes collected per PPO update (paper: 30; the authors' code used 31)."""
+    unroll_steps: int = 1
+    """T: the GRU is unrolled T steps in training (truncated BPTT); 1 = no BPTT."""
+    recurrent: bool = True
+    """GRU layer 2 (meta-RL) or a plain tanh layer (the paper's 'RL' MLP)."""
+    gamma_shaping: float = 0.95
+    """Discount of the dense shaping-reward stream."""
+    gamma_terminal: float = 0.995
+    """Discount of the terminal landing-bonus stream."""
+    scale_streams: bool = True
+    """Multiply each stream's discounted return by (1 - gamma) (the authors' choice)."""
+    policy_epochs: int = 20
+    """Full-batch policy epochs per update."""
+    value_epochs: int = 20
+    """Full-batch value epochs per update."""
+    policy_lr: float = 9e-4
+    """Policy Adam learning rate, divided by sqrt(h2) and times the servo's multiplier."""
+    value_lr: float = 9e-3
+    """Value Adam learning rate, divided by sqrt(h2 of the value net)."""
+    kl_target: float = 0.001
+    """KL divergence targeted between updates (paper)."""
+    kl_early_stop: float = 4.0
+    """Stop the policy epochs early once KL > kl_early_stop * kl_target."""
+    clip_init: float = 0.1
+    """Initial PPO clip parameter epsilon."""
+    clip_min: float = 0.01
+    clip_max: float = 0.5
+    lr_multiplier_min: float = 0.1
+    lr_multiplier_max: float = 10.0
+    value_clip: float = 0.5
+    """Clip of the value update around the previous prediction."""
+    grad_norm_clip: float = 30.0
+    log_var_init: float = -1.0
+    """Initial log-variance of the Gaussian policy."""
+    checkpoint_every: int = 20
+    """Write a checkpoint every this many updates (and at the end)."""
+
+    def __post_init__(self):
+        if self.unroll_steps < 1:
+            raise ValueError(f"unroll_steps must be >= 1, got {self.unroll_steps}")
+        if self.episodes < 1 or self.episodes_per_update < 1:
+            raise ValueError("episodes and episodes_per_update must be >= 1")
+
+    @property
+    def updates(self) -> int:
+        return math.ceil(self.episodes / self.episodes_per_update)
+
+
+@dataclass
+class Rollout:
+    """Time-major buffers (L, E, ...); L padded to a multiple of the unroll length."""
+
+    obs: torch.Tensor  # (L, E, obs_dim) scaled observations the policy saw
+    action: torch.Tensor  # (L, E, act_dim)
+    logp: torch.Tensor  # (L, E)
+    reward_shaping: torch.Tensor  # (L, E)
+    reward_terminal: torch.Tensor  # (L, E)
+    mask: torch.Tensor  # (L, E) bool: the episode was running at this step
+    h_policy: torch.Tensor | None  # (L, E, H) policy hidden state before each step
+    stats: dict  # terminal statistics of the E episodes
+
+    @property
+    def steps(self) -> int:
+        return int(self.mask.sum())
+
+
+def collect(sim_spec: LanderSpec, policy: PolicyNet, scaler: ObsScaler, episodes: int,
+            sim_gen: torch.Generator, action_gen: torch.Generator, unroll: int) -> tuple[Rollout, torch.Tensor]:
+    """Run `episodes` stochastic episodes in lockstep. Returns the rollout and
+    the raw observations (M, obs_dim) of the running steps, for the scaler.
+
+    With only a few dozen rows the cost of a step is per-operation overhead,
+    not arithmetic, so finished rows keep stepping (masked out) instead of
+    being gathered away."""
+    sim = LanderSim(sim_spec, episodes, sim_gen)
+    recurrent = policy.trunk.recurrent
+    h = torch.zeros(1, episodes, policy.trunk.hidden_size) if recurrent else None
+    std = (0.5 * policy.log_var.detach()).exp()
+    obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l, raw_l = [], [], [], [], [], [], [], []
+    r_f = torch.zeros(episodes, 3, dtype=torch.float64)
+    v_f = torch.zeros(episodes, 3, dtype=torch.float64)
+    success = torch.zeros(episodes, dtype=torch.bool)
+    alive = torch.ones(episodes, dtype=torch.bool)
+    with torch.no_grad():
+        while bool(alive.any()):
+            raw = sim.observe().vector
+            x = scaler(raw)
+            if recurrent:
+                h_l.append(h[0])
+                mean, h = policy(x.unsqueeze(1), h)
+            else:
+                mean, _ = policy(x.unsqueeze(1))
+            mean = mean.squeeze(1)
+            action = mean + std * torch.randn(mean.shape, generator=action_gen)
+            out = sim.step(action)
+            raw_l.append(raw[alive])
+            obs_l.append(x)
+            act_l.append(action)
+            logp_l.append(policy.log_prob(mean, action))
+            rs_l.append(out.reward_shaping.float())
+            rt_l.append(out.reward_terminal.float())
+            mask_l.append(alive.clone())
+            ended = out.done & alive
+            if bool(ended.any()):
+                stats = sim.terminal_stats(ended)
+                r_f[ended], v_f[ended] = stats["r"], stats["v"]
+                success[ended] = out.success[ended]
+                alive &= ~ended
+    length = len(mask_l)
+    padded = math.ceil(length / unroll) * unroll
+    mask = torch.stack(mask_l)
+
+    def stack(items):
+        t = torch.stack(items) * (mask.view(length, episodes, *([1] * (items[0].dim() - 1))))
+        if padded > length:
+            t = torch.cat([t, torch.zeros((padded - length,) + t.shape[1:], dtype=t.dtype)])
+        return t
+
+    rollout = Rollout(
+        obs=stack(obs_l), action=stack(act_l), logp=stack(logp_l),
+        reward_shaping=stack(rs_l), reward_terminal=stack(rt_l),
+        mask=stack([m for m in mask_l]).bool(), h_policy=stack(h_l) if recurrent else None,
+        stats={"r_f": r_f.norm(dim=-1), "v_f": v_f.norm(dim=-1), "success": success},
+    )
+    return rollout, torch.cat(raw_l)
+
+
+def discounted_returns(rewards: torch.Tensor, mask: torch.Tensor, gamma: float) -> torch.Tensor:
+    """sum_{l >= k} gamma^(l-k) r_l within each episode; rewards, mask (L, E) -> (L, E)."""
+    out = torch.zeros_like(rewards)
+    running = torch.zeros_like(rewards[0])
+    r = rewards * mask
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        running = r[t] + gamma * running * mask[t]
+        out[t] = running
+    return out * mask
+
+
+def value_targets(rollout: Rollout, cfg: TrainConfig) -> torch.Tensor:
+    """Sum of the two discounted reward streams, each optionally scaled by (1 - gamma)."""
+    mask = rollout.mask.float()
+    g_s = discounted_returns(rollout.reward_shaping, mask, cfg.gamma_shaping)
+    g_t = discounted_returns(rollout.reward_terminal, mask, cfg.gamma_terminal)
+    if cfg.scale_streams:
+        g_s, g_t = (1 - cfg.gamma_shaping) * g_s, (1 - cfg.gamma_terminal) * g_t
+    return g_s + g_t
+
+
+def chunk(x: torch.Tensor, unroll: int) -> torch.Tensor:
+    """(L, E, ...) with L = K*T -> (K*E, T, ...): T-step chunks, batch first."""
+    L, E = x.shape[:2]
+    k = L // unroll
+    y = x.reshape(k, unroll, E, *x.shape[2:]).transpose(1, 2)  # (K, E, T, ...)
+    return y.reshape(k * E, unroll, *x.shape[2:])
+
+
+def chunk_start(h: torch.Tensor, unroll: int) -> torch.Tensor:
+    """Hidden state at the first step of each chunk: (L, E, H) -> (1, K*E, H)."""
+    return h[::unroll].reshape(1, -1, h.shape[-1])
+
+
+class ClipServo:
+    """Servo the clip parameter (and a learning-rate multiplier) to the KL target (REFERENCE)."""
+
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg
+        self.clip = cfg.clip_init
+        self.lr_multiplier = 1.0
+
+    def update(self, kl: float) -> None:
+        cfg = self.cfg
+        if kl < cfg.kl_target / 2:
+            self.clip = min(self.clip * 1.5, cfg.clip_max)
+            if self.clip > 0.25:
+                self.lr_multiplier = min(self.lr_multiplier * 1.5, cfg.lr_multiplier_max)
+        elif kl > cfg.kl_target * 2:
+            self.clip = max(self.clip / 1.5, cfg.clip_min)
+            if self.clip <= 0.02:
+                self.lr_multiplier = max(self.lr_multiplier / 1.5, cfg.lr_multiplier_min)
+
+    def state_dict(self) -> dict:
+        return {"clip": self.clip, "lr_multiplier": self.lr_multiplier}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.clip, self.lr_multiplier = state["clip"], state["lr_multiplier"]
+
+
+@dataclass
+class UpdateStats:
+    kl: float
+    clip: float
+    lr_multiplier: float
+    policy_epochs: int
+    value_loss: float
+
+
+class PPO:
+    """Networks, optimisers and the update rule."""
+
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TrainConfig):
+        self.cfg = cfg
+        self.policy = PolicyNet(obs_dim, act_dim, cfg.recurrent, cfg.log_var_init)
+        self.value = ValueNet(obs_dim, cfg.recurrent)
+        self.scaler = ObsScaler(obs_dim)
+        self.base_policy_lr = cfg.policy_lr / math.sqrt(self.policy.trunk.hidden_size)
+        self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=self.base_policy_lr)
+        self.value_opt = torch.optim.Adam(self.value.parameters(),
+                                          lr=cfg.value_lr / math.sqrt(self.value.trunk.hidden_size))
+        self.servo = ClipServo(cfg)
+
+    def _chunks(self, rollout: Rollout):
+        T = self.cfg.unroll_steps if self.cfg.recurrent else 1
+        mask = chunk(rollout.mask, T)  # (B, T)
+        keep = mask[:, 0]  # a chunk is used if its episode was running at its first step
+        data = {
+            "obs": chunk(rollout.obs, T)[keep], "action": chunk(rollout.action, T)[keep],
+            "logp": chunk(rollout.logp, T)[keep], "mask": mask[keep].float(),
+            "target": chunk(value_targets(rollout, self.cfg), T)[keep],
+        }
+        data["h_pi"] = chunk_start(rollout.h_policy, T)[:, keep] if rollout.h_policy is not None else None
+        return data
+
+    def value_hidden(self, rollout: Rollout) -> torch.Tensor | None:
+        """The value GRU's hidden state before each step, from one pass over whole episodes."""
+        if not self.cfg.recurrent:
+            return None
+        obs = rollout.obs.transpose(0, 1)  # (E, L, d)
+        with torch.no_grad():
+            y = torch.tanh(self.value.trunk.l1(obs))
+            hs, _ = self.value.trunk.l2(y)  # (E, L, H): state after each step
+        h_before = torch.cat([torch.zeros_like(hs[:, :1]), hs[:, :-1]], dim=1)
+        return h_before.transpose(0, 1)  # (L, E, H)
+
+    def update(self, rollout: Rollout) -> UpdateStats:
+        cfg = self.cfg
+        T = cfg.unroll_steps if cfg.recurrent else 1
+        data = self._chunks(rollout)
+        h_v_full = self.value_hidden(rollout)
+        h_v = chunk_start(h_v_full, T)[:, chunk(rollout.mask, T)[:, 0]] if h_v_full is not None else None
+        mask, n = data["mask"], data["mask"].sum()
+
+        with torch.no_grad():
+            v_old, _ = self.value(data["obs"], h_v)
+        adv = data["target"] - v_old
+        a_mean = (adv * mask).sum() / n
+        a_std = (((adv - a_mean) ** 2 * mask).sum() / n).sqrt()
+        adv = (adv - a_mean) / (a_std + 1e-6)
+
+        # Policy: clipped surrogate, early stop on KL.
+        for group in self.policy_opt.param_groups:
+            group["lr"] = self.base_policy_lr * self.servo.lr_multiplier
+        eps = self.servo.clip
+        kl, epochs = 0.0, 0
+        for epoch in range(cfg.policy_epochs + 1):
+            mean, _ = self.policy(data["obs"], data["h_pi"])
+            logp = self.policy.log_prob(mean, data["action"])
+            # KL of the policy as it stands (after `epoch` steps): one forward serves both.
+            kl = float(0.5 * (((logp.detach() - data["logp"]) ** 2) * mask).sum() / n)
+            if epoch == cfg.policy_epochs or kl > cfg.kl_early_stop * cfg.kl_target:
+                break
+            ratio = torch.exp(logp - data["logp"])
+            surrogate = torch.minimum(ratio * adv, ratio.clamp(1 - eps, 1 + eps) * adv)
+            loss = -(surrogate * mask).sum() / n
+            self.policy_opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.grad_norm_clip)
+            self.policy_opt.step()
+            epochs = epoch + 1
+        self.servo.update(kl)
+
+        # Value function: clipped squared error to the discounted returns.
+        target = data["target"]
+        value_loss = 0.0
+        for _ in range(cfg.value_epochs):
+            v, _ = self.value(data["obs"], h_v)
+            v_clipped = v_old + (v - v_old).clamp(-cfg.value_clip, cfg.value_clip)
+            err = torch.maximum((v - target) ** 2, (v_clipped - target) ** 2)
+            loss = (err * mask).sum() / n
+            self.value_opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.value.parameters(), cfg.grad_norm_clip)
+            self.value_opt.step()
+            value_loss = float(loss.detach())
+        return UpdateStats(kl, self.servo.clip, self.servo.lr_multiplier, epochs, value_loss)
+
+    def state_dict(self) -> dict:
+        return {"policy": self.policy.state_dict(), "value": self.value.state_dict(),
+                "scaler": self.scaler.state_dict(), "policy_opt": self.policy_opt.state_dict(),
+                "value_opt": self.value_opt.state_dict(), "servo": self.servo.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.value.load_state_dict(state["value"])
+        self.scaler.load_state_dict(state["scaler"])
+        self.policy_opt.load_state_dict(state["policy_opt"])
+        self.value_opt.load_state_dict(state["value_opt"])
+        self.servo.load_state_dict(state["servo"])
