@@ -388,5 +388,45 @@ _register_run("exp4", {
 })
 
 
+@app.command()
+@user_errors
+def plot(
+    experiment: str = typer.Argument(..., help="Experiment whose policy to plot."),
+    policy: Optional[str] = POLICY, steps: Optional[int] = STEPS,
+    trajectories: int = typer.Option(8, "--trajectories", help="Number of sampled test episodes to draw."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sampled test episodes."),
+    results_dir: Path = RESULTS_DIR,
+):
+    """Write the learning curves (PNG, like the paper's figures) and sampled closed-loop
+    trajectories of a policy to RESULTS_DIR/<experiment>/<policy>/."""
+    import pandas as pd
+
+    from gnc_meta import evaluation, plots
+    from gnc_meta.guidance.loading import load_controller
+    from gnc_meta.learning.train import CURVE_FILE
+
+    positive("--trajectories", trajectories)
+    spec = experiments.get(experiment)
+    pid = resolve_policy(policy, steps)
+    if pid is None:
+        raise UserError("choose a policy: --policy mlp|drdv, or --steps T for a T-step GRU")
+    out_dir = results_dir / spec.name / pid.name
+    written = []
+    if pid.learned:
+        curve_path = out_dir / CURVE_FILE
+        if not curve_path.exists():
+            raise UserError(f"no learning curve at {curve_path}; run: gnc-meta train {spec.name} "
+                            + (f"--steps {pid.steps}" if pid.steps else f"--policy {pid.kind}"))
+        curve = pd.read_csv(curve_path)
+        written.append(plots.save(plots.learning_curves(curve, f"{spec.name} {pid.label}"),
+                                  out_dir / "learning_curve.png"))
+    controller = load_controller(spec, pid, results_dir)
+    traj = evaluation.trajectories(spec.sim, controller, trajectories, seed)
+    written.append(plots.save(plots.trajectories(traj, f"{spec.name} {pid.label}: {trajectories} test episodes"),
+                              out_dir / "trajectories.png"))
+    for path in written:
+        console.print(f"wrote {path}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(app())

@@ -143,3 +143,32 @@ def save(result: Evaluation, out_dir: Path, config: dict) -> None:
 def load_summary(out_dir: Path) -> dict | None:
     path = out_dir / SUMMARY_FILE
     return io.read_json(path) if path.exists() else None
+
+
+def trajectories(spec: LanderSpec, controller: Controller, episodes: int, seed: int) -> pd.DataFrame:
+    """States of a few test episodes at every navigation step (for plots): one row per
+    (episode, step) with t, r, v, thrust and mass. Same seed -> the same first
+    episodes as `run_episodes`."""
+    generator = torch.Generator().manual_seed(seed)
+    sim = LanderSim(spec, episodes, generator)
+    state = controller.initial_state(episodes)
+    frames = []
+
+    def record(thrust):
+        rows = sim.rows
+        data = {"episode": rows.episode.numpy(), "t_s": rows.t.numpy(), "mass_kg": rows.m.numpy()}
+        for i, axis in enumerate("xyz"):
+            data[f"r_{axis}"] = rows.r[:, i].numpy()
+            data[f"v_{axis}"] = rows.v[:, i].numpy()
+            data[f"thrust_{axis}"] = thrust[:, i].numpy()
+        frames.append(pd.DataFrame(data))
+
+    with torch.no_grad():
+        record(torch.full((episodes, 3), float("nan"), dtype=torch.float64))
+        while len(sim):
+            action, state = controller.act(sim.observe(), state)
+            out = sim.step(action)
+            record(out.thrust)
+            sim.remove(out.done)
+            state = controller.keep(state, ~out.done)
+    return pd.concat(frames, ignore_index=True).sort_values(["episode", "t_s"], kind="stable")

@@ -53,7 +53,7 @@ def smallest_positive_root(coeffs: torch.Tensor, imag_tol: float = 1e-7) -> tupl
     real = eig.real
     is_real = eig.imag.abs() <= imag_tol * real.abs().clamp_min(1.0)
     candidate = torch.where(is_real & (real > 0), real, torch.full_like(real, float("inf")))
-    roots = candidate.min(dim=-1).values
+    roots = candidate.amin(dim=-1)
     found = torch.isfinite(roots)
     return torch.where(found, roots, torch.full_like(roots, float("nan"))), found
 
@@ -115,7 +115,7 @@ def time_to_go(r: torch.Tensor, v: torch.Tensor, g: torch.Tensor, t_go_min: floa
     scale = a * t2 * t2 + b.abs() * t2 + c.abs() * roots.abs() + d.abs()
     valid = real & (roots > 0) & (f.abs() <= 1e-7 * scale)
     candidate = torch.where(valid, roots, torch.full_like(roots, float("inf")))
-    best = candidate.min(dim=-1).values
+    best = candidate.amin(dim=-1)
     # d < 0 < a guarantees a positive root; where Ferrari lost it, ask the
     # (slower, exact) companion-matrix eigenvalues for just those rows.
     lost = ~torch.isfinite(best) & (d.squeeze(-1) < 0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
 
@@ -91,15 +92,20 @@ class Rollout:
         return int(self.mask.sum())
 
 
-def collect(sim_spec: LanderSpec, policy: PolicyNet, scaler: ObsScaler, episodes: int,
+def lander_factory(spec: LanderSpec) -> Callable[[int, torch.Generator], LanderSim]:
+    return lambda n, generator: LanderSim(spec, n, generator)
+
+
+def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: int,
             sim_gen: torch.Generator, action_gen: torch.Generator, unroll: int) -> tuple[Rollout, torch.Tensor]:
-    """Run `episodes` stochastic episodes in lockstep. Returns the rollout and
-    the raw observations (M, obs_dim) of the running steps, for the scaler.
+    """Run `episodes` stochastic episodes in lockstep on make_sim(episodes, sim_gen)
+    (a LanderSim, or anything with its observe / step / terminal_stats). Returns
+    the rollout and the raw observations (M, obs_dim) of the running steps, for the scaler.
 
     With only a few dozen rows the cost of a step is per-operation overhead,
     not arithmetic, so finished rows keep stepping (masked out) instead of
     being gathered away."""
-    sim = LanderSim(sim_spec, episodes, sim_gen)
+    sim = make_sim(episodes, sim_gen)
     recurrent = policy.trunk.recurrent
     h = torch.zeros(1, episodes, policy.trunk.hidden_size) if recurrent else None
     std = (0.5 * policy.log_var.detach()).exp()

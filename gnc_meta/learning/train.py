@@ -25,7 +25,7 @@ from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.loading import POLICY_FILE
 from gnc_meta.guidance.networks import save_policy
-from gnc_meta.learning.ppo import PPO, TrainConfig, collect
+from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory
 from gnc_meta.sim.lander import LanderSim
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -85,7 +85,7 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
     out_dir = io.ensure_dir(results_dir / spec.name / policy.name)
     ckpt_path = out_dir / CHECKPOINT_FILE
     identity = _identity(spec, policy, cfg, seed)
-    sim_spec = spec.training_sim
+    make_sim = lander_factory(spec.training_sim)
     obs_dim, act_dim = LanderSim.obs_dim, LanderSim.act_dim
 
     ppo = PPO(obs_dim, act_dim, cfg)
@@ -114,6 +114,7 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
         curve, update, wall_before = existing["curve"], existing["update"], existing["wall_s"]
 
     T = cfg.unroll_steps if cfg.recurrent else 1
+    code = io.code_version()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
 
     def save_checkpoint(finished: bool) -> None:
@@ -127,13 +128,13 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
 
     if update == 0:
         # Warm-up: one rollout of the initial policy fills the observation scaler.
-        _, raw = collect(sim_spec, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T)
+        _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T)
         ppo.scaler.update(raw)
 
     try:
         while update < cfg.updates:
             t_update = time.perf_counter()
-            rollout, raw = collect(sim_spec, ppo.policy, ppo.scaler, cfg.episodes_per_update,
+            rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
                                    sim_gen, action_gen, T)
             ppo.scaler.update(raw)
             stats = ppo.update(rollout)
@@ -168,7 +169,7 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
     io.write_json(out_dir / TRAIN_MANIFEST_FILE, {
         **identity, "updates": update, "episodes": update * cfg.episodes_per_update,
         "env_steps": int(frame["env_steps"].sum()) if len(frame) else 0,
-        "wall_s": round(wall, 1), "code": io.code_version(), "environment": io.environment(),
+        "wall_s": round(wall, 1), "code": code, "environment": io.environment(),
         "threads": torch.get_num_threads(),
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     })

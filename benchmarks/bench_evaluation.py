@@ -1,0 +1,117 @@
+"""Batched evaluation vs one episode at a time through the gym env (run by hand).
+
+    python benchmarks/bench_evaluation.py [--experiment exp1] [--episodes 10000]
+        [--single-episodes 50] [--threads N] [--seed 0]
+
+(a) `gnc_meta.evaluation.run_episodes`: all episodes as one batched LanderSim,
+    driven by batched DR/DV;
+(b) the same simulator and controller one episode at a time through
+    `gnc_meta.envs.LanderEnv` (a LanderSim with one row per reset).
+
+Prints episodes/s and env-steps/s of both, the speed-up of (a) over (b), the
+mean terminal |r_f| / |v_f| of each (a sanity check that both ran the same
+problem) and the peak RSS of the process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import numpy as np
+import torch
+
+from gnc_meta import experiments
+from gnc_meta.envs import LanderEnv
+from gnc_meta.evaluation import run_episodes
+from gnc_meta.guidance.drdv import DrdvController
+
+
+def bench_batched(exp, episodes: int, seed: int) -> dict:
+    controller = DrdvController(exp.drdv)
+    t0 = time.perf_counter()
+    df, steps = run_episodes(exp.sim, controller, episodes, seed)
+    wall = time.perf_counter() - t0
+    return {"episodes": episodes, "steps": steps, "wall_s": wall,
+            "r_f": float(df["r_f_norm_m"].mean()), "v_f": float(df["v_f_norm_mps"].mean())}
+
+
+def bench_single(exp, episodes: int, seed: int) -> dict:
+    controller = DrdvController(exp.drdv)
+    env = LanderEnv(exp.sim)
+    steps, r_f, v_f = 0, [], []
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        for i in range(episodes):
+            env.reset(seed=seed if i == 0 else None)
+            while True:
+                action, _ = controller.act(env.sim.observe(), None)
+                _, _, terminated, truncated, info = env.step(action[0].numpy())
+                steps += 1
+                if terminated or truncated:
+                    r_f.append(info["r_f_norm_m"])
+                    v_f.append(info["v_f_norm_mps"])
+                    break
+    wall = time.perf_counter() - t0
+    return {"episodes": episodes, "steps": steps, "wall_s": wall,
+            "r_f": float(np.mean(r_f)), "v_f": float(np.mean(v_f))}
+
+
+def print_table(title: str, rows: list[tuple[str, dict]], speedup: dict) -> None:
+    header = ["mode", "episodes", "env steps", "wall [s]", "episodes/s", "env-steps/s",
+              "mean |r_f| [m]", "mean |v_f| [m/s]"]
+    body = [[name, f"{r['episodes']:,}", f"{r['steps']:,}", f"{r['wall_s']:.2f}",
+             f"{r['episodes'] / r['wall_s']:,.1f}", f"{r['steps'] / r['wall_s']:,.0f}",
+             f"{r['r_f']:.3f}", f"{r['v_f']:.3f}"] for name, r in rows]
+    body.append(["speed-up (a)/(b)", "", "", "", f"{speedup['episodes']:,.1f}x",
+                 f"{speedup['steps']:,.1f}x", "", ""])
+    try:
+        from rich.console import Console
+        from rich.markup import escape
+        from rich.table import Table
+    except ImportError:
+        widths = [max(len(h), *(len(row[i]) for row in body)) for i, h in enumerate(header)]
+        print(title)
+        print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
+        for row in body:
+            print("  ".join(c.rjust(w) for c, w in zip(row, widths)))
+        return
+    table = Table(title=title)
+    for i, h in enumerate(header):
+        table.add_column(escape(h), justify="left" if i == 0 else "right", no_wrap=True)
+    for row in body:
+        table.add_row(*(escape(c) for c in row))
+    Console(width=max(140, len(title))).print(table)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--experiment", default="exp1", help="experiment name (default: exp1)")
+    parser.add_argument("--episodes", type=int, default=10_000, help="episodes of the batched run")
+    parser.add_argument("--single-episodes", type=int, default=50,
+                        help="episodes run one at a time through LanderEnv")
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.single_episodes < 1:
+        parser.error("--episodes and --single-episodes must be >= 1")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    exp = experiments.get(args.experiment)
+    if exp.drdv is None:
+        parser.error(f"experiment {args.experiment!r} has no DR/DV baseline")
+
+    single = bench_single(exp, args.single_episodes, args.seed)
+    batched = bench_batched(exp, args.episodes, args.seed)
+    speedup = {k: (batched[k] / batched["wall_s"]) / (single[k] / single["wall_s"]) for k in ("episodes", "steps")}
+    title = (f"DR/DV on {exp.name}: batched run_episodes vs one-episode LanderEnv "
+             f"(torch {torch.__version__}, {torch.get_num_threads()} threads)")
+    print_table(title, [("(a) batched run_episodes", batched), ("(b) LanderEnv, one at a time", single)],
+                speedup)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
+    print(f"peak RSS: {peak:,.1f} MiB")
+
+
+if __name__ == "__main__":
+    main()

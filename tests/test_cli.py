@@ -1,0 +1,183 @@
+"""The gnc-meta command line, driven through typer's CliRunner.
+
+Every call passes --results-dir under a pytest temporary directory.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+from importlib import metadata
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+import gnc_meta
+from gnc_meta.cli import app
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def assert_user_error(result, *needles):
+    """Exit code 2, one line on stderr, no traceback, containing every needle."""
+    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
+    assert isinstance(result.exception, SystemExit), result.exception
+    message = result.stderr.strip()
+    assert message, "the error message goes to stderr"
+    assert "\n" not in message, f"expected a single line, got {message!r}"
+    assert "Traceback" not in result.output
+    assert message.startswith("error:"), message
+    for needle in needles:
+        assert needle in message, f"{needle!r} not in {message!r}"
+    return message
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    """`evaluate exp1 --policy drdv --episodes 200 --seed 1`, run twice."""
+    results = tmp_path_factory.mktemp("results")
+    args = ("evaluate", "exp1", "--policy", "drdv", "--episodes", 200, "--seed", 1, "--results-dir", results)
+    first = invoke(*args)
+    out_dir = results / "exp1" / "drdv"
+    summary_first = (out_dir / "summary.json").read_bytes() if first.exit_code == 0 else None
+    manifest_first = (out_dir / "manifest.json").read_bytes() if first.exit_code == 0 else None
+    second = invoke(*args)
+    return dict(results=results, out_dir=out_dir, first=first, second=second,
+                summary_first=summary_first, manifest_first=manifest_first)
+
+
+def test_list():
+    result = invoke("list")
+    assert result.exit_code == 0, result.output
+    for name in ("exp1", "exp2", "exp4", "mars"):
+        assert name in result.stdout
+    assert "engine failure" in result.stdout
+
+
+def test_evaluate_writes_results(evaluated):
+    first = evaluated["first"]
+    assert first.exit_code == 0, (first.output, first.exception)
+    out_dir = evaluated["out_dir"]
+    for name in ("episodes.csv.gz", "summary.json", "manifest.json"):
+        assert (out_dir / name).is_file(), name
+    with gzip.open(out_dir / "episodes.csv.gz", "rt") as fh:
+        df = pd.read_csv(fh)
+    assert len(df) == 200
+    assert {"r_f_norm_m", "v_f_norm_mps", "fuel_kg", "outcome", "success"} <= set(df.columns)
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["episodes"] == 200
+    assert summary["position_m"]["mean"] == pytest.approx(df["r_f_norm_m"].mean(), rel=1e-5)
+    # DR/DV under the engine failure: catastrophic as in the paper (144.9 m).
+    assert summary["position_m"]["mean"] > 50.0
+    manifest = json.loads((out_dir / "manifest.json").read_text())
+    assert manifest["seed"] == 1
+    assert manifest["episodes"] == 200
+    assert manifest["experiment"] == "exp1" and manifest["policy"] == "drdv"
+    assert manifest["code"]["package"] == gnc_meta.__version__
+    assert "commit" in manifest["code"]
+    timing = manifest["timing"]
+    for key in ("wall_s", "episodes_per_s", "env_steps", "env_steps_per_s"):
+        assert key in timing, key
+    assert timing["wall_s"] > 0 and timing["env_steps"] > 0
+
+
+def test_evaluate_is_reproducible(evaluated):
+    second = evaluated["second"]
+    assert second.exit_code == 0, (second.output, second.exception)
+    assert evaluated["summary_first"] is not None
+    assert (evaluated["out_dir"] / "summary.json").read_bytes() == evaluated["summary_first"]
+
+
+def test_table_shows_paper_value(evaluated):
+    assert evaluated["second"].exit_code == 0
+    results = evaluated["results"]
+    result = invoke("table", "exp1", "--results-dir", results)
+    assert result.exit_code == 0, (result.output, result.exception)
+    assert "144.9" in result.stdout
+    assert "19.51" in result.stdout  # the paper's DR/DV |v_f| mean
+    summary = json.loads((evaluated["out_dir"] / "summary.json").read_text())
+    assert f"{summary['position_m']['mean']:.1f}" in result.stdout  # ours beside it
+
+
+def test_table_latex_and_csv(evaluated):
+    assert evaluated["second"].exit_code == 0
+    results = evaluated["results"]
+    result = invoke("table", "exp1", "--latex", "--csv", "--results-dir", results)
+    assert result.exit_code == 0, (result.output, result.exception)
+    tex = (results / "exp1" / "table.tex").read_text()
+    assert "\\toprule" in tex and "\\bottomrule" in tex
+    assert "DR/DV" in tex and "144.9" in tex
+    csv = pd.read_csv(results / "exp1" / "table.csv")
+    assert set(csv["quantity"]) == {"position", "velocity"}
+    drdv = csv[(csv["policy"] == "drdv") & (csv["quantity"] == "position")].iloc[0]
+    assert drdv["paper_mean"] == pytest.approx(144.9)
+    assert drdv["episodes"] == 200
+
+
+# ------------------------------------------------------------------ errors
+def test_unknown_experiment(tmp_path):
+    result = invoke("evaluate", "exp99", "--policy", "drdv", "--episodes", 5, "--results-dir", tmp_path)
+    assert_user_error(result, "exp99", "mars", "exp1", "exp2", "exp4")
+
+
+def test_unknown_experiment_in_table(tmp_path):
+    assert_user_error(invoke("table", "exp99", "--results-dir", tmp_path), "exp99", "exp1")
+
+
+def test_unknown_policy(tmp_path):
+    result = invoke("evaluate", "exp1", "--policy", "ppo", "--episodes", 5, "--results-dir", tmp_path)
+    assert_user_error(result, "ppo", "drdv")
+
+
+@pytest.mark.parametrize("args", [("--episodes", "0"), ("--episodes", "-5"), ("--episodes=-5",), ("-n", "0")])
+def test_non_positive_episodes(tmp_path, args):
+    result = invoke("evaluate", "exp1", "--policy", "drdv", *args, "--results-dir", tmp_path)
+    assert_user_error(result, "--episodes")
+    assert not (tmp_path / "exp1").exists()
+
+
+def test_table_with_nothing_evaluated(tmp_path):
+    result = invoke("table", "exp2", "--results-dir", tmp_path)
+    assert_user_error(result, "gnc-meta evaluate exp2")
+
+
+def test_unwritable_results_dir(tmp_path):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("not a directory")
+    result = invoke("evaluate", "exp1", "--policy", "drdv", "--episodes", 5, "--results-dir", blocker / "sub")
+    assert_user_error(result, "file.txt")
+    assert blocker.read_text() == "not a directory"
+
+
+def test_untrained_policy(tmp_path):
+    result = invoke("evaluate", "exp1", "--policy", "mlp", "--episodes", 5, "--results-dir", tmp_path)
+    assert_user_error(result, "mlp", "gnc-meta train exp1 --policy mlp")
+
+
+def test_untrained_gru_policy_names_steps(tmp_path):
+    result = invoke("evaluate", "exp1", "--policy", "gru20", "--episodes", 5, "--results-dir", tmp_path)
+    assert_user_error(result, "gnc-meta train exp1 --policy gru --steps 20")
+
+
+# ------------------------------------------------------------ version, help
+def test_version():
+    result = invoke("--version")
+    assert result.exit_code == 0
+    assert gnc_meta.__version__ in result.stdout
+    assert metadata.version("gnc-meta") == gnc_meta.__version__
+
+
+@pytest.mark.parametrize("command, options", [
+    ("evaluate", ("--policy", "--episodes", "--seed", "--results-dir")),
+    ("table", ("--latex", "--csv", "--results-dir")),
+])
+def test_help_mentions_every_option(command, options):
+    result = invoke(command, "--help")
+    assert result.exit_code == 0, result.output
+    for option in options:
+        assert option in result.stdout, f"{option} missing from `{command} --help`"
