@@ -50,8 +50,8 @@ TERMINAL_KEYS = ("r_f", "v_f", "r_f_norm_m", "v_f_norm_mps", "fuel_kg", "glidesl
                  "time_s", "success", "outcome")
 
 
-def _observation_space() -> spaces.Box:
-    return spaces.Box(-np.inf, np.inf, (LanderSim.obs_dim,), np.float32)
+def _observation_space(spec: LanderSpec) -> spaces.Box:
+    return spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float32)
 
 
 def _action_space() -> spaces.Box:
@@ -165,7 +165,7 @@ class LanderEnv(gymnasium.Env):
         super().__init__()
         # `self.spec` is gymnasium's EnvSpec (set by gymnasium.make); keep ours apart.
         self.lander_spec = spec
-        self.observation_space = _observation_space()
+        self.observation_space = _observation_space(spec)
         self.action_space = _action_space()
         self.render_mode = None
         self.sim: LanderSim | None = None
@@ -249,7 +249,7 @@ class LanderVectorEnv(VectorEnv):
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.lander_spec = spec
         self.num_envs = int(num_envs)
-        self.single_observation_space = _observation_space()
+        self.single_observation_space = _observation_space(spec)
         self.single_action_space = _action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)

@@ -86,7 +86,7 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
     ckpt_path = out_dir / CHECKPOINT_FILE
     identity = _identity(spec, policy, cfg, seed)
     make_sim = lander_factory(spec.training_sim)
-    obs_dim, act_dim = LanderSim.obs_dim, LanderSim.act_dim
+    obs_dim, act_dim = spec.training_sim.obs_dim, LanderSim.act_dim
 
     ppo = PPO(obs_dim, act_dim, cfg)
     sim_gen = torch.Generator().manual_seed(seed)

@@ -39,6 +39,8 @@ class Rows:
     thrust_scale: torch.Tensor  # (N, 3) engine-failure divisor as a multiplier (1 = healthy)
     bias_r: torch.Tensor  # (N, 3) p_r of experiment 4 (0 = no bias)
     bias_v: torch.Tensor  # (N, 3) p_v
+    omega: torch.Tensor  # (N, 3) [rad/s] asteroid rotation (0 on Mars)
+    gm: torch.Tensor  # (N,) [m^3/s^2] asteroid G*M (0 on Mars)
 
     def select(self, mask: torch.Tensor) -> "Rows":
         return Rows(**{f.name: getattr(self, f.name)[mask] for f in dataclasses.fields(self)})
@@ -56,7 +58,7 @@ class Observation:
     """What a controller sees: the policy's feature vector and the navigation
     estimate of the state (biased in experiment 4) that DR/DV needs."""
 
-    vector: torch.Tensor  # (N, obs_dim) paper Eq. (obs): [v - v_targ, z, t_go]
+    vector: torch.Tensor  # (N, obs_dim) paper Eq. (obs) [v - v_targ, z, t_go]; asteroid Eq. (aobs) [v - v_targ, t_go]
     position: torch.Tensor  # (N, 3) estimated r [m]
     velocity: torch.Tensor  # (N, 3) estimated v [m/s]
     initial_mass: torch.Tensor  # (N,) true mass at episode start [kg] (DR/DV is given it)
@@ -85,7 +87,6 @@ class StepOutput:
 class LanderSim:
     """N landing episodes stepped together. All randomness from `generator`."""
 
-    obs_dim = 5
     act_dim = 3
 
     def __init__(self, spec: LanderSpec, num_episodes: int, generator: torch.Generator,
@@ -94,15 +95,16 @@ class LanderSim:
         self.dtype = dtype
         self.generator = generator
         self.gravity = torch.tensor(spec.gravity_mps2, dtype=dtype)
+        self.obs_dim = spec.obs_dim
+        if spec.asteroid is not None:
+            self.target = torch.tensor(spec.asteroid.target_position_m, dtype=dtype)
         self.rows = self.sample_rows(num_episodes)
 
     # ----- episode start -------------------------------------------------
     def sample_rows(self, n: int, first_episode: int = 0) -> Rows:
         """Draw n initial conditions and per-episode parameters, in a fixed order."""
         spec, g, dt = self.spec, self.generator, self.dtype
-        r = spec.initial.position_m.sample(n, g, dt)
-        v = spec.initial.velocity_mps.sample(n, g, dt)
-        m = spec.initial.mass_kg.sample(n, g, dt)[:, 0]
+        r, v, m = spec.initial.sample(n, g, dt)
         env_accel = spec.disturbance_mps2.sample(n, g, dt) + self.gravity
         if spec.gravity_z_mps2 is not None:
             env_accel[:, 2] += spec.gravity_z_mps2.sample(n, g, dt)[:, 0] - self.gravity[2]
@@ -115,11 +117,17 @@ class LanderSim:
         bias_r = self._sample_bias(spec.bias.position, n)
         bias_v = self._sample_bias(spec.bias.velocity, n)
         v0 = v.norm(dim=-1) if spec.shaping.v0_mps is None else torch.full((n,), spec.shaping.v0_mps, dtype=dt)
+        omega, gm = torch.zeros(n, 3, dtype=dt), torch.zeros(n, dtype=dt)
+        if spec.asteroid is not None:  # drawn after everything Mars draws, so Mars streams are unchanged
+            ast = spec.asteroid
+            omega = ast.rotation_radps.sample(n, g, dt)
+            env_accel = env_accel + ast.srp_mps2.sample(n, g, dt)
+            gm = ast.gravitational_constant * ast.mass_kg.sample(n, g, dt)[:, 0]
         return Rows(
             episode=torch.arange(first_episode, first_episode + n),
             r=r, v=v, m=m, t=torch.zeros(n, dtype=dt), mass0=m.clone(), v0=v0,
             range_min=r.norm(dim=-1), env_accel=env_accel, thrust_scale=scale,
-            bias_r=bias_r, bias_v=bias_v,
+            bias_r=bias_r, bias_v=bias_v, omega=omega, gm=gm,
         )
 
     def _sample_bias(self, dist, n: int) -> torch.Tensor:
@@ -156,27 +164,43 @@ class LanderSim:
     def observe(self) -> Observation:
         r_est, v_est = self.estimate()
         v_targ, t_go = target_velocity(r_est, v_est, self.rows.v0, self.spec.shaping)
-        vector = torch.cat([v_est - v_targ, r_est[:, 2:3], t_go.unsqueeze(-1)], dim=-1)
+        parts = [v_est - v_targ, r_est[:, 2:3], t_go.unsqueeze(-1)]
+        if not self.spec.observe_altitude:
+            del parts[1]
+        vector = torch.cat(parts, dim=-1)
         return Observation(vector, r_est, v_est, self.rows.mass0)
 
     # ----- dynamics -------------------------------------------------------
     def thrust(self, action: torch.Tensor) -> torch.Tensor:
-        veh = self.spec.vehicle
+        spec, veh = self.spec, self.spec.vehicle
+        if spec.pulsed is not None:
+            return physics.pulsed_thrust(action.to(self.dtype), spec.pulsed.thrust_n, spec.pulsed.threshold)
         return physics.mars_thrust(action.to(self.dtype), self.rows.thrust_scale,
                                    veh.thrust_min_n, veh.thrust_max_n)
+
+    def _integrate(self, r, v, m, thrust, mdot):
+        """One RK4 step of dt with the thrust held."""
+        spec, rows = self.spec, self.rows
+        dt, dry = spec.integration.dt_s, spec.vehicle.dry_mass_kg
+        if spec.asteroid is None:  # Mars: constant non-thrust acceleration over the hold
+            return physics.rk4_step_constant_accel(r, v, m, thrust, mdot, rows.env_accel, dt, dry)
+        attractive = spec.asteroid.attractive
+
+        def accel(ri, vi):
+            return physics.asteroid_accel(ri, vi, self.target, rows.gm, rows.omega, rows.env_accel, attractive)
+
+        return physics.rk4_step(r, v, m, thrust, mdot, accel, dt, dry)
 
     def step(self, action: torch.Tensor) -> StepOutput:
         """Hold `action` (N, 3), thrust / T_max, for one navigation period."""
         spec, rows, veh = self.spec, self.rows, self.spec.vehicle
         thrust = self.thrust(action)
         mdot = physics.mass_flow(thrust, veh.isp_s, veh.g_ref_mps2)
-        env_accel = rows.env_accel
         r, v, m, t = rows.r, rows.v, rows.m, rows.t
         dt = spec.integration.dt_s
         landed = r[:, 2] < 0
         for _ in range(spec.integration.substeps):
-            r_new, v_new, m_new = physics.rk4_step_constant_accel(r, v, m, thrust, mdot, env_accel, dt,
-                                                                 veh.dry_mass_kg)
+            r_new, v_new, m_new = self._integrate(r, v, m, thrust, mdot)
             # Sub-stepping stops at touchdown: rows already below z = 0 keep their state.
             keep = landed.unsqueeze(-1)
             r = torch.where(keep, r, r_new)

@@ -31,6 +31,27 @@ def mars_thrust(action: torch.Tensor, scale: torch.Tensor, low: float, high: flo
     return clip_norm(thrust * scale, low, high)
 
 
+def pulsed_thrust(action: torch.Tensor, thrust_n: float, threshold: float) -> torch.Tensor:
+    """Asteroid pulsed thrusters: each axis fires -thrust_n, 0 or +thrust_n as the
+    action component is below -threshold, within, or above +threshold (the clip to
+    [-1, 1] the authors apply first does not change the bin). (N, 3) -> (N, 3) [N]."""
+    return thrust_n * ((action > threshold).to(action.dtype) - (action < -threshold).to(action.dtype))
+
+
+def asteroid_accel(r: torch.Tensor, v: torch.Tensor, target: torch.Tensor, gm: torch.Tensor,
+                   omega: torch.Tensor, srp: torch.Tensor, attractive: bool = True) -> torch.Tensor:
+    """Non-thrust acceleration of paper Eq. (EQOM2b) in the asteroid's rotating frame:
+    a_SRP - GM r_a/|r_a|^3 + 2 v x w + (w x r_a) x w, r_a = r + target.
+
+    r, v, omega, srp (N, 3); gm (N,) [m^3/s^2]; target (3,). -> (N, 3) [m/s^2]."""
+    r_a = r + target
+    dist = r_a.norm(dim=-1, keepdim=True)
+    gravity = gm.unsqueeze(-1) * r_a / dist**3
+    coriolis = 2.0 * torch.linalg.cross(v, omega)
+    centrifugal = torch.linalg.cross(torch.linalg.cross(omega, r_a), omega)
+    return srp + (-gravity if attractive else gravity) + coriolis + centrifugal
+
+
 def mass_flow(thrust: torch.Tensor, isp_s: float, g_ref: float) -> torch.Tensor:
     """dm/dt = -|T| / (Isp g_ref), Eq. (EQOM1c). (N, 3) -> (N,)."""
     return -thrust.norm(dim=-1) / (isp_s * g_ref)

@@ -58,11 +58,72 @@ class VehicleSpec:
 
 @dataclass(frozen=True)
 class InitialConditions:
-    """Paper Table 'Mars Lander Initial Conditions for Optimization'."""
+    """Paper Table 'Mars Lander Initial Conditions for Optimization': per-axis uniform r, v, m."""
 
     position_m: UniformBox = box((0, 2000), (-1000, 1000), (2300, 2400))
     velocity_mps: UniformBox = box((-70, -10), (-30, 30), (-90, -70))
     mass_kg: UniformBox = box((1800, 2200))
+
+    def sample(self, n: int, generator: torch.Generator, dtype=torch.float64):
+        """(r (n, 3), v (n, 3), m (n,)), drawn in this order."""
+        r = self.position_m.sample(n, generator, dtype)
+        v = self.velocity_mps.sample(n, generator, dtype)
+        m = self.mass_kg.sample(n, generator, dtype)[:, 0]
+        return r, v, m
+
+
+@dataclass(frozen=True)
+class SphericalInitialConditions:
+    """Paper Table 'Asteroid Lander Initial Conditions' (target-centred frame).
+
+    r = d (sin th cos ph, sin th sin ph, cos th). The velocity points along the
+    line of sight to the target (-r/|r|) turned by the heading error psi towards
+    a direction perpendicular to it, chosen uniformly around the line of sight
+    (the paper does not say which way; this makes every direction equally likely)."""
+
+    distance_m: tuple[float, float] = (900.0, 1100.0)
+    polar_deg: tuple[float, float] = (0.0, 45.0)
+    azimuth_deg: tuple[float, float] = (-180.0, 180.0)
+    heading_error_deg: tuple[float, float] = (-45.0, 45.0)
+    speed_mps: tuple[float, float] = (0.05, 0.10)  # 5 to 10 cm/s
+    mass_kg: tuple[float, float] = (450.0, 500.0)
+
+    def sample(self, n: int, generator: torch.Generator, dtype=torch.float64):
+        u = box(self.distance_m, self.polar_deg, self.azimuth_deg, self.heading_error_deg,
+                self.speed_mps, self.mass_kg, (0.0, 360.0)).sample(n, generator, dtype)
+        d, th, ph, psi = u[:, 0], torch.deg2rad(u[:, 1]), torch.deg2rad(u[:, 2]), torch.deg2rad(u[:, 3])
+        speed, m, around = u[:, 4], u[:, 5], torch.deg2rad(u[:, 6])
+        los = -torch.stack([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()], -1)  # unit, towards target
+        # Orthonormal pair perpendicular to the line of sight.
+        e1 = torch.stack([th.cos() * ph.cos(), th.cos() * ph.sin(), -th.sin()], -1)
+        e2 = torch.linalg.cross(los, e1)
+        side = around.cos().unsqueeze(-1) * e1 + around.sin().unsqueeze(-1) * e2
+        direction = psi.cos().unsqueeze(-1) * los + psi.sin().unsqueeze(-1) * side
+        return -los * d.unsqueeze(-1), direction * speed.unsqueeze(-1), m
+
+
+@dataclass(frozen=True)
+class AsteroidSpec:
+    """Asteroid dynamics, paper Eq. (EQOM2b) and Table 'Asteroid Environmental Parameters'.
+
+    dv/dt = T/m + a_SRP - G M r_a / |r_a|^3 + 2 v x w + (w x r_a) x w, with
+    r_a = r + target_position_m the position from the asteroid's centre."""
+
+    target_position_m: tuple[float, float, float] = (0.0, 0.0, 250.0)  # target on the pole
+    rotation_radps: UniformBox = box((-1e-3, 1e-3), (-1e-3, 1e-3), (-1e-3, 1e-3))
+    srp_mps2: UniformBox = box((-1e-6, 1e-6), (-1e-6, 1e-6), (-1e-6, 1e-6))
+    mass_kg: UniformBox = box((2e10, 20e10))
+    gravitational_constant: float = 6.674e-11  # [m^3 / (kg s^2)]
+    attractive: bool = True  # paper; the authors' code had the sign flipped (repulsive)
+
+
+@dataclass(frozen=True)
+class PulsedThrust:
+    """Asteroid thrusters (REFERENCE): action clipped per axis to [-1, 1], binned to
+    {-1, 0, +1} with thresholds +-1/3, times `thrust_n` per axis."""
+
+    thrust_n: float = 2.0  # [N] per axis (paper)
+    threshold: float = 1.0 / 3.0
 
 
 @dataclass(frozen=True)
@@ -155,7 +216,10 @@ class LanderSpec:
 
     gravity_mps2: tuple[float, float, float] = (0.0, 0.0, -3.7114)  # paper, Mars g
     vehicle: VehicleSpec = field(default_factory=VehicleSpec)
-    initial: InitialConditions = field(default_factory=InitialConditions)
+    initial: InitialConditions | SphericalInitialConditions = field(default_factory=InitialConditions)
+    asteroid: AsteroidSpec | None = None  # None: Mars (uniform gravity); else asteroid dynamics
+    pulsed: PulsedThrust | None = None  # None: norm-clipped throttleable engine (Mars)
+    observe_altitude: bool = True  # Mars obs [v - v_targ, z, t_go]; asteroid [v - v_targ, t_go]
     # a_env of Eq. (EQOM1b): per episode, per axis (paper: U(-0.2, 0.2) m/s^2)
     disturbance_mps2: UniformBox = box((-0.2, 0.2), (-0.2, 0.2), (-0.2, 0.2))
     # Beyond the paper's tables: gravity's z drawn per episode (None: fixed gravity_mps2).
@@ -170,3 +234,12 @@ class LanderSpec:
     @property
     def effort_scale_n(self) -> float:
         return self.reward.effort_scale_n or self.vehicle.thrust_max_n
+
+    @property
+    def obs_dim(self) -> int:
+        return 5 if self.observe_altitude else 4
+
+    @property
+    def action_scale_n(self) -> float:
+        """Thrust that an action of 1 commands: T_max, or the pulse thrust per axis."""
+        return self.pulsed.thrust_n if self.pulsed else self.vehicle.thrust_max_n
