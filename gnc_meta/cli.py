@@ -383,6 +383,9 @@ _register_run("exp1", {
 _register_run("exp2", {
     "isp": typer.Option(None, "--isp", help="Specific impulse in s (paper: 225 / 6 = 37.5)."),
 })
+_register_run("mars-gravity", {})
+_register_run("asteroid", {})
+_register_run("exp5", {})
 _register_run("exp4", {
     "bias": typer.Option(None, "--bias", help="Half-width of the per-axis bias fractions p_r, p_v (paper: 0.1)."),
 })
@@ -426,6 +429,39 @@ def plot(
                               out_dir / "trajectories.png"))
     for path in written:
         console.print(f"wrote {path}")
+
+
+@app.command("tune-drdv")
+@user_errors
+def tune_drdv(
+    experiment: str = typer.Argument(..., help="Experiment whose DR/DV nominal gravity to tune (exp5, asteroid)."),
+    episodes: int = typer.Option(1000, "--episodes", "-n", help="Tuning episodes per candidate value (a fixed set)."),
+    low: float = typer.Option(1e-4, "--low", help="Smallest nominal |g| tried [m/s^2]."),
+    high: float = typer.Option(0.1, "--high", help="Largest nominal |g| tried [m/s^2]."),
+    results_dir: Path = RESULTS_DIR,
+):
+    """Find the nominal gravity that DR/DV should use in its t_go equation (a log grid, then a
+    finer one around the best, on a fixed set of episodes); save it so `evaluate` uses it."""
+    from gnc_meta.guidance import tuning
+    from gnc_meta.io import write_json
+
+    positive("--episodes", episodes)
+    if not 0 < low < high:
+        raise UserError(f"need 0 < --low < --high, got {low} and {high}")
+    spec = experiments.get(experiment)
+    if spec.drdv is None:
+        raise UserError(f"{spec.name} has no DR/DV baseline to tune")
+    if spec.sim.asteroid is None:
+        raise UserError(f"{spec.name} is a Mars experiment: DR/DV uses the true Mars gravity there, nothing to tune")
+
+    def show(g, entry):
+        console.print(f"  |g| = {g:.5f} m/s^2: score {entry['score']:.3f}  |r_f| {entry['position_mean_m']:.2f} m  "
+                      f"|v_f| {100 * entry['velocity_mean_mps']:.1f} cm/s  success {100 * entry['success_rate']:.1f} %")
+
+    record = tuning.tune(spec, episodes, low, high, on_value=show)
+    path = tuning.tuning_path(results_dir, spec.name)
+    write_json(path, record)
+    console.print(f"best nominal |g| = {record['best_gravity_mps2']:.5f} m/s^2 -> {path}")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from gnc_meta.errors import UserError
 from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat
-from gnc_meta.experiments.mars import EXP1, EXP2, EXP4, MARS
+from gnc_meta.experiments.asteroid import ASTEROID, EXP5
+from gnc_meta.experiments.mars import EXP1, EXP2, EXP4, MARS, MARS_GRAVITY
 
-REGISTRY: dict[str, ExperimentSpec] = {spec.name: spec for spec in (MARS, EXP1, EXP2, EXP4)}
+REGISTRY: dict[str, ExperimentSpec] = {
+    spec.name: spec for spec in (MARS, EXP1, EXP2, EXP4, MARS_GRAVITY, ASTEROID, EXP5)}
 
 
 class UnknownExperiment(UserError, ValueError):

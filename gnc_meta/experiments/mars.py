@@ -89,3 +89,17 @@ EXP4 = ExperimentSpec(
         labels={"mlp": "MLP"},
     ),
 )
+
+# Beyond the paper's tables: "we did perform a variation of this experiment in the Mars
+# landing environment where the acceleration due to gravity was randomly drawn between
+# -4 and 4 m/s^2 at the start of each episode" (Experiment 5 text). We draw g_z per
+# episode; DR/DV keeps the nominal Mars g.
+MARS_GRAVITY_SIM = replace(NOMINAL, gravity_z_mps2=box((-4.0, 4.0)))
+MARS_GRAVITY = ExperimentSpec(
+    name="mars-gravity",
+    description="Mars landing with gravity g_z ~ U(-4, 4) m/s^2 per episode (paper text, no table)",
+    sim=MARS_GRAVITY_SIM,
+    policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
+    reproduces="none (the paper reports only that recurrent policies with >= 20 unroll steps landed consistently)",
+    drdv=drdv_for(NOMINAL),
+)

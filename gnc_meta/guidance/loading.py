@@ -40,7 +40,9 @@ def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path) -
     if policy.kind == "drdv":
         if spec.drdv is None:
             raise PolicyNotAvailable(f"DR/DV is not a baseline of {spec.name} (the paper compares none there)")
-        return DrdvController(spec.drdv)
+        from gnc_meta.guidance.tuning import tuned_config
+
+        return DrdvController(tuned_config(spec, results_dir))
     path = policy_path(results_dir, spec.name, policy)
     if not path.exists():
         raise PolicyNotAvailable(
