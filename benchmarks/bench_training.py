@@ -1,0 +1,451 @@
+"""Training throughput: our PPO (MLP, GRU-1/20/60) vs sb3-contrib RecurrentPPO (run by hand).
+
+    python benchmarks/bench_training.py [--updates 3] [--sb3-steps 4096] [--skip-sb3]
+        [--threads 1] [--experiment exp1] [--seed 0] [--sb3-n-steps N] [--results-dir results]
+
+(1) Our trainer (`gnc_meta.learning.ppo`) on the experiment's training simulator,
+    for MLP, GRU-1, GRU-20 and GRU-60 (the configurations `gnc-meta train` uses):
+    one warm-up rollout fills the observation scaler (as `train.train` does, not
+    timed in the totals), then `--updates` PPO updates (collect + PPO.update),
+    timing the rollout and the update separately. Reported: env-steps/s of
+    training (env steps collected / (rollout + update wall)), mean seconds per
+    update, mean env steps per update, and a projection of the paper's budget
+    (exp1: 30,000 episodes = 1000 updates) as 1000 * (mean seconds per update).
+    The projection is rough: episode lengths (hence steps per update) change as
+    the policy learns, so the first few updates are not representative.
+    If results/<experiment>/<policy>/learning_curve.csv exists, the real
+    training's mean update_s and env_steps per update are printed as well, with
+    its projected (or, when finished, actual) total from the sum of update_s.
+
+(2) sb3-contrib's RecurrentPPO ("MlpLstmPolicy") on the same problem through our
+    gymnasium env (`gymnasium.make("gnc_meta/Exp1-v0", train=True)`, one episode
+    at a time, n_envs=1), with a network of about the same size as ours (see
+    `sb3_policy_kwargs`), n_epochs=20 full-batch epochs like ours
+    (batch_size = n_steps; sb3's default would be 128) and n_steps=2048 (sb3's
+    PPO default; one of our updates is ~3,000 env steps early in training and
+    ~9,000 late, when the 30 episodes are longer; the smaller rollout keeps the
+    run short; --sb3-n-steps changes it. sb3's train() has a fixed per-epoch
+    overhead, so a longer rollout raises its env-steps/s somewhat, but sb3's
+    time is dominated by collecting one env step at a time anyway). sb3
+    requires a bounded action space, so the env's unbounded Box is re-declared
+    as Box(-100, 100) by a pass-through wrapper (see `make_gym_env`).
+    `model.learn(total_timesteps=--sb3-steps)` is timed (sb3 rounds up to whole
+    rollouts; the steps actually run are reported).
+
+Then the ratios (ours GRU-60 env-steps/s) / (sb3 env-steps/s) and the same for MLP.
+Run on an otherwise idle machine for figures to quote: the load average is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import resource
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import torch
+
+from gnc_meta import experiments
+from gnc_meta.guidance.catalog import parse_policy
+from gnc_meta.guidance.networks import policy_sizes, value_sizes
+from gnc_meta.learning.ppo import PPO, collect, lander_factory
+from gnc_meta.learning.train import CURVE_FILE, config_for
+from gnc_meta.sim.lander import LanderSim
+
+POLICIES = ("mlp", "gru1", "gru20", "gru60")
+LABELS = {"mlp": "MLP", "gru1": "GRU-1", "gru20": "GRU-20", "gru60": "GRU-60"}
+
+
+# ----- (1) our trainer -------------------------------------------------------
+def n_params(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def obs_dim_of(spec) -> int:
+    """The policy's input width: the spec's obs_dim (newer code) or LanderSim's class constant (older)."""
+    dim = getattr(spec, "obs_dim", None)
+    return int(dim) if dim is not None else int(LanderSim.obs_dim)
+
+
+def bench_ours(exp, policy_name: str, updates: int, seed: int) -> dict:
+    pid = parse_policy(policy_name)
+    cfg = config_for(pid, None, exp)  # exactly what `gnc-meta train --policy <name>` trains
+    budget_updates = cfg.updates  # paper: 30,000 episodes / 30 = 1000
+    T = cfg.unroll_steps if cfg.recurrent else 1
+    torch.manual_seed(seed)  # network initialisation
+    ppo = PPO(obs_dim_of(exp.training_sim), LanderSim.act_dim, cfg)
+    make_sim = lander_factory(exp.training_sim)
+    sim_gen = torch.Generator().manual_seed(seed)
+    action_gen = torch.Generator().manual_seed(seed + 1_000_003)
+
+    t0 = time.perf_counter()
+    _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T)
+    ppo.scaler.update(raw)
+    warmup_s = time.perf_counter() - t0
+
+    rollout_s, update_s, steps = [], [], []
+    for _ in range(updates):
+        t0 = time.perf_counter()
+        rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
+                               sim_gen, action_gen, T)
+        ppo.scaler.update(raw)
+        t1 = time.perf_counter()
+        ppo.update(rollout)
+        t2 = time.perf_counter()
+        rollout_s.append(t1 - t0)
+        update_s.append(t2 - t1)
+        steps.append(rollout.steps)
+    total = sum(rollout_s) + sum(update_s)
+    per_update = total / updates
+    return {
+        "name": policy_name, "label": LABELS.get(policy_name, policy_name), "updates": updates,
+        "episodes_per_update": cfg.episodes_per_update, "budget_updates": budget_updates,
+        "policy_params": n_params(ppo.policy), "value_params": n_params(ppo.value),
+        "warmup_s": warmup_s, "rollout_s": sum(rollout_s) / updates, "update_s": sum(update_s) / updates,
+        "total_s": per_update, "steps": sum(steps), "steps_per_update": sum(steps) / updates,
+        "steps_per_s": sum(steps) / total, "rollout_steps_per_s": sum(steps) / sum(rollout_s),
+        "projection_s": budget_updates * per_update,
+    }
+
+
+def real_curve(results_dir: Path, exp_name: str, policy_name: str, budget_updates: int) -> dict | None:
+    """Figures of the real training from its learning_curve.csv (None if absent or empty)."""
+    path = results_dir / exp_name / policy_name / CURVE_FILE
+    if not path.exists():
+        return None
+    import pandas as pd
+
+    try:
+        frame = pd.read_csv(path)
+    except Exception as exc:  # a curve being rewritten, or a foreign file
+        return {"path": path, "error": str(exc)}
+    if frame.empty or not {"update_s", "env_steps"} <= set(frame.columns):
+        return {"path": path, "error": "no update_s / env_steps columns or no rows"}
+    n = len(frame)
+    total = float(frame["update_s"].sum())
+    mean = total / n
+    finished = n >= budget_updates
+    last = frame.tail(min(50, n))
+    return {
+        "path": path, "updates": n, "mean_update_s": mean,
+        "mean_env_steps": float(frame["env_steps"].mean()),
+        "steps_per_s": float(frame["env_steps"].sum()) / total if total > 0 else math.nan,
+        "last_mean_update_s": float(last["update_s"].mean()),
+        "last_mean_env_steps": float(last["env_steps"].mean()), "last_n": len(last),
+        "sum_update_s": total, "finished": finished,
+        # finished: the actual sum; otherwise the sum so far + the remaining updates at the recent rate
+        "total_s": total if finished else total + (budget_updates - n) * float(last["update_s"].mean()),
+    }
+
+
+# ----- (2) sb3-contrib RecurrentPPO ------------------------------------------
+def sb3_policy_kwargs(obs_dim: int = 5):
+    """MlpLstmPolicy shaped like our networks.
+
+    Ours, policy: 5 -> 50 tanh -> GRU 38 -> 30 tanh -> 3 (+ a free log-variance);
+          value:  5 -> 50 tanh -> GRU 15 -> 5 tanh -> 1.
+    sb3:  features extractor Linear(5, 50)+tanh, separate for actor and critic
+          (share_features_extractor=False), then a separate LSTM of 38 units each
+          (shared_lstm=False, enable_critic_lstm=True), then net_arch pi=[30], vf=[5]
+          (tanh), then action_net 30 -> 3 and value_net 5 -> 1. Same layers and
+          widths as ours, except that (a) the recurrent cell is an LSTM (4 gates vs
+          the GRU's 3) and (b) sb3 gives the critic the same LSTM width as the actor
+          (38, ours 15). The parameter counts are printed.
+    """
+    from gymnasium import spaces
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from torch import nn
+
+    class Tanh50(BaseFeaturesExtractor):
+        def __init__(self, observation_space: spaces.Box, features_dim: int = 50):
+            super().__init__(observation_space, features_dim)
+            self.net = nn.Sequential(nn.Linear(int(observation_space.shape[0]), features_dim), nn.Tanh())
+
+        def forward(self, obs):
+            return self.net(obs)
+
+    _, h1, h2, h3, _ = policy_sizes(obs_dim, LanderSim.act_dim)  # exp1: 50, 38, 30
+    return dict(features_extractor_class=Tanh50, features_extractor_kwargs=dict(features_dim=h1),
+                share_features_extractor=False, lstm_hidden_size=h2, n_lstm_layers=1,
+                net_arch=dict(pi=[h3], vf=[value_sizes(obs_dim)[3]]), activation_fn=nn.Tanh, shared_lstm=False,
+                enable_critic_lstm=True, log_std_init=-0.5)  # ours: log-variance -1 = log-std -0.5
+
+
+ACTION_BOUND = 100.0
+
+
+def make_gym_env(exp_name: str):
+    """Our registered env, with the action space given finite bounds for sb3.
+
+    LanderEnv's action space is unbounded on purpose (the simulator norm-clips
+    the thrust), but stable-baselines3 asserts that a Box action space is
+    bounded. The wrapper only declares Box(-ACTION_BOUND, ACTION_BOUND) and
+    passes actions through unchanged; sb3 clips to it, which with |a| = 1 =
+    T_max is transparent in practice (ours does not clip either)."""
+    import gymnasium
+    import numpy as np
+
+    import gnc_meta.envs as envs
+
+    class FiniteActionBox(gymnasium.ActionWrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            shape = env.action_space.shape
+            self.action_space = gymnasium.spaces.Box(-ACTION_BOUND, ACTION_BOUND, shape, np.float32)
+
+        def action(self, action):
+            return action
+
+    eid = envs.env_id(exp_name)
+    try:
+        env, desc = gymnasium.make(eid, train=True), f"{eid} (train=True: the training simulator)"
+    except TypeError:
+        env, desc = gymnasium.make(eid), f"{eid} (default: the test simulator; train=True not supported)"
+    return FiniteActionBox(env), desc + f", action space declared Box(+-{ACTION_BOUND:g}) for sb3"
+
+
+def bench_sb3(exp_name: str, total_steps: int, n_steps: int, seed: int) -> dict:
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Timing(BaseCallback):
+        """Wall time of each rollout (collect_rollouts) and each train() between them."""
+
+        def __init__(self):
+            super().__init__()
+            self.marks: list[tuple[str, float]] = []
+
+        def _on_rollout_start(self):
+            self.marks.append(("start", time.perf_counter()))
+
+        def _on_rollout_end(self):
+            self.marks.append(("end", time.perf_counter()))
+
+        def _on_step(self):
+            return True
+
+    env, env_desc = make_gym_env(exp_name)
+    kwargs = sb3_policy_kwargs(int(env.observation_space.shape[0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # unbounded Box spaces: gymnasium/sb3 bound warnings
+        model = RecurrentPPO("MlpLstmPolicy", env, n_steps=n_steps, batch_size=n_steps, n_epochs=20,
+                             gamma=0.995, policy_kwargs=kwargs, device="cpu", seed=seed, verbose=0)
+        pol = model.policy
+        actor = (n_params(pol.pi_features_extractor) + n_params(pol.lstm_actor)
+                 + n_params(pol.mlp_extractor.policy_net) + n_params(pol.action_net) + pol.log_std.numel())
+        critic = (n_params(pol.vf_features_extractor) + n_params(pol.lstm_critic)
+                  + n_params(pol.mlp_extractor.value_net) + n_params(pol.value_net))
+        cb = Timing()
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=total_steps, callback=cb)
+        wall = time.perf_counter() - t0
+    marks = cb.marks + [("start", t0 + wall)]
+    rollout_s = [b - a for (ka, a), (kb, b) in zip(marks, marks[1:]) if ka == "start" and kb == "end"]
+    train_s = [b - a for (ka, a), (kb, b) in zip(marks, marks[1:]) if ka == "end" and kb == "start"]
+    steps = int(model.num_timesteps)
+    episodes = None
+    monitor = getattr(model, "ep_info_buffer", None)
+    if monitor is not None and len(monitor) and len(monitor) < monitor.maxlen:
+        episodes = len(monitor)  # completed episodes (exact while under the buffer's maxlen)
+    env.close()
+    arch = (f"Linear({pol.observation_space.shape[0]},{kwargs['features_extractor_kwargs']['features_dim']})+tanh"
+            f" -> LSTM {kwargs['lstm_hidden_size']}")
+    arch = (f"{arch} -> {kwargs['net_arch']['pi']} tanh -> {LanderSim.act_dim} (actor); "
+            f"{arch} -> {kwargs['net_arch']['vf']} tanh -> 1 (critic)")
+    return {"arch": arch, "env": env_desc, "n_steps": n_steps, "batch_size": n_steps, "n_epochs": 20,
+            "requested": total_steps, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
+            "rollouts": len(rollout_s), "rollout_s": statistics.mean(rollout_s) if rollout_s else math.nan,
+            "train_s": statistics.mean(train_s) if train_s else math.nan,
+            "rollout_steps_per_s": steps / sum(rollout_s) if rollout_s else math.nan,
+            "episodes": episodes, "actor_params": actor, "critic_params": critic}
+
+
+# ----- output ----------------------------------------------------------------
+def table(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+    lines = ["  ".join(h.ljust(w) if i == 0 else h.rjust(w) for i, (h, w) in enumerate(zip(header, widths)))]
+    lines.append("  ".join("-" * w for w in widths))
+    for r in rows:
+        lines.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
+    return "\n".join(lines)
+
+
+def hms(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "n/a"
+    h, rem = divmod(int(round(seconds)), 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s"
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info() -> str:
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    try:
+        load = "%.2f %.2f %.2f" % os.getloadavg()
+    except OSError:
+        load = "n/a"
+    versions = [f"python {platform.python_version()}", f"torch {torch.__version__}"]
+    for mod in ("gymnasium", "stable_baselines3", "sb3_contrib"):
+        try:
+            versions.append(f"{mod} {__import__(mod).__version__}")
+        except ImportError:
+            versions.append(f"{mod} (not installed)")
+    return (f"machine: {cpu_model()}; os.cpu_count()={os.cpu_count()}, usable CPUs={usable}; "
+            f"torch threads={torch.get_num_threads()} (interop {torch.get_num_interop_threads()})\n"
+            f"load average (1/5/15 min) at start: {load}\n" + ", ".join(versions))
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--experiment", default="exp1", help="experiment name (default: exp1)")
+    parser.add_argument("--updates", type=int, default=3, help="timed PPO updates per policy (default 3)")
+    parser.add_argument("--sb3-steps", type=int, default=4096,
+                        help="total_timesteps of RecurrentPPO.learn (default 4096; rounded up to whole rollouts)")
+    parser.add_argument("--sb3-n-steps", type=int, default=2048,
+                        help="RecurrentPPO n_steps = batch_size (default 2048)")
+    parser.add_argument("--skip-sb3", action="store_true", help="do not run sb3-contrib RecurrentPPO")
+    parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads (default 1)")
+    parser.add_argument("--policies", default=",".join(POLICIES),
+                        help=f"comma-separated policies of ours (default {','.join(POLICIES)})")
+    parser.add_argument("--results-dir", type=Path, default=Path("results"),
+                        help="where real trainings' learning curves are looked for (default results)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.updates < 1 or args.sb3_steps < 1 or args.threads < 1:
+        parser.error("--updates, --sb3-steps and --threads must be >= 1")
+    if args.sb3_n_steps < 2:
+        parser.error("--sb3-n-steps must be >= 2")
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    for p in policies:
+        parse_policy(p)
+    torch.set_num_threads(args.threads)
+    exp = experiments.get(args.experiment)
+
+    print(f"Training throughput on {exp.name} (training simulator), seed {args.seed}")
+    print(machine_info())
+    print()
+
+    # (1) ours
+    ours = []
+    for name in policies:
+        r = bench_ours(exp, name, args.updates, args.seed)
+        ours.append(r)
+        print(f"  ours {r['label']:<7} warm-up {r['warmup_s']:.2f} s, {args.updates} updates: "
+              f"rollout {r['rollout_s']:.2f} s + update {r['update_s']:.2f} s per update, "
+              f"{r['steps_per_update']:,.0f} env steps/update", flush=True)
+    budget = ours[0]["budget_updates"] if ours else 1000
+    eps = ours[0]["episodes_per_update"] if ours else 30
+    print()
+    print(f"(1) Our PPO, {args.updates} timed updates each after one warm-up rollout "
+          f"({eps} episodes per update, lockstep batched LanderSim)")
+    rows = [[r["label"], f"{r['policy_params']:,}/{r['value_params']:,}", f"{r['steps_per_update']:,.0f}",
+             f"{r['rollout_s']:.3f}", f"{r['update_s']:.3f}", f"{r['total_s']:.3f}",
+             f"{r['rollout_steps_per_s']:,.0f}", f"{r['steps_per_s']:,.0f}", hms(r["projection_s"])]
+            for r in ours]
+    print(table(["policy", "params pi/v", "steps/upd", "rollout s", "update s", "total s",
+                 "rollout steps/s", "train steps/s", f"x{budget} upd"], rows))
+    print(f"  projection = {budget} updates ({budget * eps:,} episodes, the paper's budget) x mean total s "
+          "per update. Rough: episode lengths change as the policy learns (early updates here "
+          "may be shorter or longer than late ones), and the PPO epochs stop early on KL.")
+
+    # real trainings
+    print()
+    print(f"    Real trainings ({args.results_dir / exp.name}/<policy>/{CURVE_FILE}); these are the real figures")
+    real_rows = []
+    bench_rate = {r["name"]: r["steps_per_s"] for r in ours}
+    for name in POLICIES:
+        rc = real_curve(args.results_dir, exp.name, name, budget)
+        if rc is None:
+            real_rows.append([LABELS[name], "-", "-", "-", "-", "-", "-", "no learning curve", "-"])
+        elif "error" in rc:
+            real_rows.append([LABELS[name], "-", "-", "-", "-", "-", "-", f"unreadable: {rc['error']}", "-"])
+        else:
+            rate = bench_rate.get(name)
+            real_rows.append([
+                LABELS[name], f"{rc['updates']:,}", f"{rc['mean_update_s']:.3f}", f"{rc['mean_env_steps']:,.0f}",
+                f"{rc['last_mean_update_s']:.3f}/{rc['last_mean_env_steps']:,.0f}", f"{rc['steps_per_s']:,.0f}",
+                hms(rc["sum_update_s"]),
+                ("actual " if rc["finished"] else "projected ") + hms(rc["total_s"]),
+                hms(budget * rc["mean_env_steps"] / rate) if rate else "-"])
+    print(table(["policy", "updates", "mean update_s", "mean steps/upd", "last<=50 s/steps",
+                 "steps/s", "sum update_s", f"total for {budget} upd", "bench rate x real steps"], real_rows))
+    print("  update_s is collect + PPO update (no checkpoint I/O). Projected = sum so far + remaining "
+          "updates x mean update_s of the last <=50. 'bench rate x real steps' = "
+          f"{budget} x the real mean env steps per update / this run's training env-steps/s "
+          "(the projection above, corrected for the real episode lengths). Trainings that ran concurrently "
+          "with each other (or with this benchmark) were slowed by the contention.")
+
+    # (2) sb3
+    sb3 = None
+    if not args.skip_sb3:
+        try:
+            import sb3_contrib  # noqa: F401
+        except ImportError:
+            print("\n(2) sb3-contrib not installed: skipped")
+        else:
+            ref = next((r for r in ours if r["name"] == "gru60"), ours[0] if ours else None)
+            n_steps = args.sb3_n_steps
+            sb3 = bench_sb3(exp.name, args.sb3_steps, n_steps, args.seed)
+            print()
+            print("(2) sb3-contrib RecurrentPPO('MlpLstmPolicy'), n_envs=1, through " + sb3["env"])
+            note = "sb3's PPO default, " if sb3["n_steps"] == 2048 else ""
+            print(f"    n_steps={sb3['n_steps']} ({note}n_envs=1; one of our updates is ~3,000 steps "
+                  "early in training and ~9,000 late (30 longer episodes); a smaller rollout keeps this run "
+                  "short. train() has a fixed per-epoch overhead, so a longer rollout would raise sb3's "
+                  "steps/s somewhat; collection dominates)")
+            print(f"    batch_size={sb3['batch_size']} "
+                  f"(full rollout, like our full-batch epochs; sb3's default is 128), n_epochs=20, device=cpu")
+            print(f"    net: {sb3['arch']}; separate extractors and LSTMs")
+            print(f"    params actor/critic {sb3['actor_params']:,}/{sb3['critic_params']:,} ("
+                  + (f"ours {ref['label']}: {ref['policy_params']:,}/{ref['value_params']:,}" if ref else "ours: n/a")
+                  + "; LSTM has 4 gates to the GRU's 3, and sb3's critic LSTM is as wide as the actor's)")
+            episodes = f", {sb3['episodes']} episodes" if sb3["episodes"] else ""
+            print(f"    learn(total_timesteps={sb3['requested']:,}) ran {sb3['steps']:,} steps in "
+                  f"{sb3['rollouts']} rollouts{episodes}: {sb3['wall_s']:.2f} s, "
+                  f"{sb3['steps_per_s']:,.0f} env-steps/s (rollout {sb3['rollout_s']:.2f} s + train "
+                  f"{sb3['train_s']:.2f} s per rollout; {sb3['rollout_steps_per_s']:,.0f} steps/s collecting)")
+
+    # (3) summary
+    print()
+    print("(3) Summary (training env-steps/s = env steps collected / wall of collecting + updating)")
+    rows = [[f"ours {r['label']}", f"{r['steps']:,}", f"{r['rollout_s'] * r['updates'] + r['update_s'] * r['updates']:.2f}",
+             f"{r['steps_per_s']:,.0f}", f"{r['total_s']:.2f}", hms(r["projection_s"])] for r in ours]
+    if sb3 is not None:
+        mean_steps = statistics.mean(r["steps_per_update"] for r in ours) if ours else sb3["n_steps"]
+        sb3_proj = budget * mean_steps / sb3["steps_per_s"]
+        rows.append(["sb3 RecurrentPPO (LSTM)", f"{sb3['steps']:,}", f"{sb3['wall_s']:.2f}",
+                     f"{sb3['steps_per_s']:,.0f}", f"{sb3['rollout_s'] + sb3['train_s']:.2f}", hms(sb3_proj)])
+    print(table(["trainer", "env steps", "wall s", "env-steps/s", "s/update", f"x{budget} upd"], rows))
+    if sb3 is not None:
+        print(f"  sb3's 'x{budget} upd' = {budget} x our mean env steps per update ({mean_steps:,.0f}) "
+              "/ sb3 env-steps/s: the same number of env steps at sb3's rate.")
+        for name in ("gru60", "mlp"):
+            r = next((x for x in ours if x["name"] == name), None)
+            if r is not None:
+                print(f"  ratio ours {r['label']} / sb3 RecurrentPPO env-steps/s: "
+                      f"{r['steps_per_s'] / sb3['steps_per_s']:,.1f}x")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak RSS: {peak:,.1f} MiB; command: {' '.join([Path(sys.argv[0]).name] + sys.argv[1:])}")
+
+
+if __name__ == "__main__":
+    main()
