@@ -87,10 +87,9 @@ def evaluate(
 ):
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
     under RESULTS_DIR/<experiment>/<policy>/."""
-    from gnc_meta import evaluation
     from gnc_meta.guidance.catalog import parse_policy
     from gnc_meta.guidance.loading import available_policies, load_controller
-    from gnc_meta.io import ensure_dir, to_jsonable
+    from gnc_meta.io import ensure_dir
 
     positive("--episodes", episodes)
     specs = [experiments.get(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
@@ -100,23 +99,13 @@ def evaluate(
     for spec in specs:
         names = [p.name for p in chosen] if chosen else available_policies(spec, results_dir)
         for name in names:
-            jobs.append((spec, parse_policy(name), load_controller(spec, parse_policy(name), results_dir)))
+            pid = parse_policy(name)
+            load_controller(spec, pid, results_dir)  # fail on a missing policy before any work
+            jobs.append((spec, pid))
     if not jobs:
         raise UserError("nothing to evaluate; train a policy first: gnc-meta train EXPERIMENT")
-    for spec, pid, controller in jobs:
-        with _progress() as bar:
-            task = bar.add_task(f"{spec.name} {pid.name}", total=episodes)
-            result = evaluation.evaluate(spec.sim, controller, episodes, seed,
-                                         on_step=lambda k: bar.advance(task, k))
-        config = {"experiment": spec.name, "policy": pid.name, "episodes": episodes, "seed": seed,
-                  "sim": to_jsonable(spec.sim), "controller": to_jsonable(getattr(controller, "config", None))}
-        evaluation.save(result, results_dir / spec.name / pid.name, config)
-        s = result.summary
-        console.print(
-            f"  |r_f| {s['position_m']['mean']:.2f}/{s['position_m']['sigma']:.2f}/{s['position_m']['max']:.2f} m  "
-            f"|v_f| {s['velocity_mps']['mean']:.3f}/{s['velocity_mps']['sigma']:.3f}/{s['velocity_mps']['max']:.3f} m/s  "
-            f"success {100 * s['success_rate']:.1f} %  ({result.wall_s:.1f} s, "
-            f"{episodes / result.wall_s:,.0f} episodes/s)")
+    for spec, pid in jobs:
+        do_evaluate(spec, pid, episodes, seed, results_dir)
 
 
 @app.command()
@@ -141,7 +130,7 @@ def table(
                 rich_table.add_column(s, justify="right")
             for s in ("μ", "σ", "max"):
                 rich_table.add_column(f"paper {s}", justify="right", style="cyan")
-            rich_table.add_column("n", justify="right", style="dim")
+            rich_table.add_column("n", justify="right", style="dim", no_wrap=True, min_width=6)
             for _, row in t.frame.iterrows():
                 rich_table.add_row(row["label"], *(tables._fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
                                    *(tables._fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS),
@@ -225,7 +214,7 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
 
 def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path):
     from gnc_meta import evaluation
-    from gnc_meta.guidance.loading import load_controller
+    from gnc_meta.guidance.loading import load_controller, policy_path
     from gnc_meta.io import to_jsonable
 
     controller = load_controller(spec, pid, results_dir)
@@ -235,6 +224,11 @@ def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path):
                                      on_step=lambda k: bar.advance(task, k))
     config = {"experiment": spec.name, "policy": pid.name, "episodes": episodes, "seed": seed,
               "sim": to_jsonable(spec.sim), "controller": to_jsonable(getattr(controller, "config", None))}
+    if pid.learned:
+        import hashlib
+
+        path = policy_path(results_dir, spec.name, pid)
+        config["policy_file"] = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
     evaluation.save(result, results_dir / spec.name / pid.name, config)
     s = result.summary
     console.print(
