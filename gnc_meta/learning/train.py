@@ -71,12 +71,16 @@ def load_checkpoint(path: Path) -> dict:
         raise CheckpointError(f"cannot read checkpoint {path} ({exc}); delete it or pass --restart") from None
 
 
+BOOKKEEPING = ("checkpoint_every",)  # TrainConfig fields that do not change the result
+
+
 def _same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
-    a, b = dict(saved), dict(identity)
-    if ignore_budget:
-        a = {**a, "train": {k: v for k, v in a["train"].items() if k != "episodes"}}
-        b = {**b, "train": {k: v for k, v in b["train"].items() if k != "episodes"}}
-    return a == b
+    ignored = BOOKKEEPING + (("episodes",) if ignore_budget else ())
+
+    def core(ident: dict) -> dict:
+        return {**ident, "train": {k: v for k, v in ident["train"].items() if k not in ignored}}
+
+    return core(saved) == core(identity)
 
 
 def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, results_dir: Path,
@@ -88,7 +92,9 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
     make_sim = lander_factory(spec.training_sim)
     obs_dim, act_dim = spec.training_sim.obs_dim, LanderSim.act_dim
 
-    ppo = PPO(obs_dim, act_dim, cfg)
+    with torch.random.fork_rng():  # initial weights from the seed, global RNG left as it was
+        torch.manual_seed(seed)
+        ppo = PPO(obs_dim, act_dim, cfg)
     sim_gen = torch.Generator().manual_seed(seed)
     action_gen = torch.Generator().manual_seed(seed + 1_000_003)
     curve: list[dict] = []
