@@ -52,6 +52,25 @@ def main(version: bool = typer.Option(False, "--version", callback=_version, is_
     """gnc-meta: experiment runner for adaptive guidance with reinforcement meta-learning."""
 
 
+def get_experiment(name: str):
+    """A registered experiment, or a variant written as NAME@key=value,key=value
+    (the directory names that `run` gives experiments with changed options)."""
+    base, _, changes = name.partition("@")
+    spec = experiments.get(base)
+    if not changes:
+        return spec
+    values = {}
+    for item in changes.split(","):
+        key, eq, value = item.partition("=")
+        if not eq or key not in SIM_OPTIONS:
+            raise UserError(f"bad variant {item!r} in {name!r}; use key=value with key one of {', '.join(SIM_OPTIONS)}")
+        try:
+            values[key] = float(value)
+        except ValueError:
+            raise UserError(f"bad value {value!r} for {key} in {name!r}; expected a number") from None
+    return variant(spec, **values)
+
+
 def positive(name: str, value: int) -> int:
     if value <= 0:
         raise UserError(f"{name} must be a positive integer, got {value}")
@@ -92,7 +111,7 @@ def evaluate(
     from gnc_meta.io import ensure_dir
 
     positive("--episodes", episodes)
-    specs = [experiments.get(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
+    specs = [get_experiment(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
     chosen = [parse_policy(p) for p in policy] if policy else None
     ensure_dir(results_dir)
     jobs = []
@@ -118,31 +137,34 @@ def table(
 ):
     """Print the paper's tables for an experiment (terminal |r| and |v|: mean, sigma, max) with
     our numbers beside the paper's."""
+    for name in experiment:
+        print_tables(get_experiment(name), results_dir, latex, csv)
+
+
+def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False) -> None:
     from gnc_meta import tables
 
-    for name in experiment:
-        spec = experiments.get(name)
-        built = tables.build(spec, results_dir)
-        for t in built:
-            rich_table = RichTable(title=f"{t.caption}  [dim](ours | paper)[/]")
-            rich_table.add_column("policy", no_wrap=True)
-            for s in ("μ", "σ", "max"):
-                rich_table.add_column(s, justify="right")
-            for s in ("μ", "σ", "max"):
-                rich_table.add_column(f"paper {s}", justify="right", style="cyan")
-            rich_table.add_column("n", justify="right", style="dim", no_wrap=True, min_width=6)
-            for _, row in t.frame.iterrows():
-                rich_table.add_row(row["label"], *(tables._fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
-                                   *(tables._fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS),
-                                   "--" if row["episodes"] is None or row["episodes"] != row["episodes"]
-                                   else f"{int(row['episodes']):,}")
-            console.print(rich_table)
-        if latex:
-            path = tables.write_latex(spec, built, results_dir)
-            console.print(tables.to_latex(spec, built), markup=False, highlight=False)
-            console.print(f"wrote {path}")
-        if csv:
-            console.print(f"wrote {tables.write_csv(built, spec, results_dir)}")
+    built = tables.build(spec, results_dir)
+    for t in built:
+        rich_table = RichTable(title=f"{t.caption}  [dim](ours | paper)[/]")
+        rich_table.add_column("policy", no_wrap=True)
+        for s in ("μ", "σ", "max"):
+            rich_table.add_column(s, justify="right")
+        for s in ("μ", "σ", "max"):
+            rich_table.add_column(f"paper {s}", justify="right", style="cyan")
+        rich_table.add_column("n", justify="right", style="dim", no_wrap=True, min_width=6)
+        for _, row in t.frame.iterrows():
+            rich_table.add_row(row["label"], *(tables._fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
+                               *(tables._fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS),
+                               "--" if row["episodes"] is None or row["episodes"] != row["episodes"]
+                               else f"{int(row['episodes']):,}")
+        console.print(rich_table)
+    if latex:
+        path = tables.write_latex(spec, built, results_dir)
+        console.print(tables.to_latex(spec, built), markup=False, highlight=False)
+        console.print(f"wrote {path}")
+    if csv:
+        console.print(f"wrote {tables.write_csv(built, spec, results_dir)}")
 
 
 # ----- training --------------------------------------------------------------
@@ -257,7 +279,7 @@ def train_command(
     results_dir: Path = RESULTS_DIR,
 ):
     """Train one policy (no evaluation). Checkpoints go to RESULTS_DIR/<experiment>/<policy>/."""
-    spec = experiments.get(experiment)
+    spec = get_experiment(experiment)
     pid = resolve_policy(policy, steps)
     if pid is None:
         raise UserError("choose a policy: --policy mlp, or --steps T for a T-step GRU")
@@ -284,7 +306,7 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
     built = tables.build(spec, results_dir)
     tables.write_csv(built, spec, results_dir)
     tables.write_latex(spec, built, results_dir)
-    table(experiment=[spec.name], latex=False, csv=False, results_dir=results_dir)
+    print_tables(spec, results_dir)
 
 
 def variant(spec, **changes):
@@ -403,7 +425,7 @@ def plot(
     from gnc_meta.learning.train import CURVE_FILE
 
     positive("--trajectories", trajectories)
-    spec = experiments.get(experiment)
+    spec = get_experiment(experiment)
     pid = resolve_policy(policy, steps)
     if pid is None:
         raise UserError("choose a policy: --policy mlp|drdv, or --steps T for a T-step GRU")
