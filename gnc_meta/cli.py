@@ -102,6 +102,8 @@ def evaluate(
         None, "--policy", "-p", help="drdv, mlp or gru<T> (repeatable; default: DR/DV and every trained policy found)."),
     episodes: int = typer.Option(10_000, "--episodes", "-n", help="Test episodes per policy (the paper: 10,000)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the test episodes (same seed: same episodes, same numbers)."),
+    threads: Optional[int] = typer.Option(None, "--threads", help="Torch CPU threads (default: torch's; use 1 "
+                                          "when other jobs share the cores)."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
@@ -111,6 +113,10 @@ def evaluate(
     from gnc_meta.io import ensure_dir
 
     positive("--episodes", episodes)
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(positive("--threads", threads))
     specs = [get_experiment(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
     chosen = [parse_policy(p) for p in policy] if policy else None
     ensure_dir(results_dir)
