@@ -11,30 +11,10 @@ from importlib import metadata
 
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
 
 import gnc_meta
-from gnc_meta.cli import app
+from cli_helpers import assert_ok, assert_user_error, invoke, runner  # noqa: F401
 
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_user_error(result, *needles):
-    """Exit code 2, one line on stderr, no traceback, containing every needle."""
-    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
-    assert isinstance(result.exception, SystemExit), result.exception
-    message = result.stderr.strip()
-    assert message, "the error message goes to stderr"
-    assert "\n" not in message, f"expected a single line, got {message!r}"
-    assert "Traceback" not in result.output
-    assert message.startswith("error:"), message
-    for needle in needles:
-        assert needle in message, f"{needle!r} not in {message!r}"
-    return message
 
 
 @pytest.fixture(scope="module")

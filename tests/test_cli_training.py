@@ -9,38 +9,12 @@ import json
 import pandas as pd
 import pytest
 import torch
-from typer.testing import CliRunner
 
-from gnc_meta.cli import app
+from cli_helpers import assert_ok, assert_user_error, invoke, runner  # noqa: F401
 from gnc_meta.experiments import MARS
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.learning import train as train_mod
 
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_ok(result):
-    assert result.exit_code == 0, (result.exit_code, result.output, result.exception)
-    assert "Traceback" not in result.output
-    return result
-
-
-def assert_user_error(result, *needles):
-    """Exit code 2, one line on stderr, no traceback, containing every needle."""
-    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
-    assert isinstance(result.exception, SystemExit), result.exception
-    message = result.stderr.strip()
-    assert message, "the error message goes to stderr"
-    assert "\n" not in message, f"expected a single line, got {message!r}"
-    assert "Traceback" not in result.output
-    assert message.startswith("error:"), message
-    for needle in needles:
-        assert needle in message, f"{needle!r} not in {message!r}"
-    return message
 
 
 # ----- run: train + evaluate + table -------------------------------------------

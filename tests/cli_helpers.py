@@ -1,0 +1,33 @@
+"""Shared helpers for the CLI tests: invoke the app and check the user-error contract."""
+
+from __future__ import annotations
+
+from typer.testing import CliRunner
+
+from gnc_meta.cli import app
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def assert_ok(result):
+    assert result.exit_code == 0, (result.exit_code, result.output, result.exception)
+    assert "Traceback" not in result.output
+    return result
+
+
+def assert_user_error(result, *needles):
+    """Exit code 2, one line on stderr, no traceback, containing every needle."""
+    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
+    assert isinstance(result.exception, SystemExit), result.exception
+    message = result.stderr.strip()
+    assert message, "the error message goes to stderr"
+    assert "\n" not in message, f"expected a single line, got {message!r}"
+    assert "Traceback" not in result.output
+    assert message.startswith("error:"), message
+    for needle in needles:
+        assert needle in message, f"{needle!r} not in {message!r}"
+    return message
