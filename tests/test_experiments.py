@@ -84,7 +84,10 @@ def test_paper_tables_cover_every_policy(name):
     paper = spec.paper
     assert paper.position_caption and paper.velocity_caption
     assert paper.velocity_unit in tables.VELOCITY_SCALE
-    for policy in spec.policies:
+    # The paper's tables have a row for every policy we list; the nominal Mars
+    # reference (printed by the authors' implementation, not a paper table) has only some.
+    reported = {"drdv", "gru60"} if name == "mars" else set(spec.policies)
+    for policy in reported:
         assert policy in paper.position_m, (name, policy)
         assert policy in paper.velocity, (name, policy)
     assert set(paper.position_m) == set(paper.velocity)
@@ -94,7 +97,7 @@ def test_paper_tables_cover_every_policy(name):
 
 
 def test_which_experiments_have_tables():
-    assert {n for n in ALL if REGISTRY[n].paper is not None} == {"exp1", "exp2", "exp4", "asteroid", "exp5"}
+    assert {n for n in ALL if REGISTRY[n].paper is not None} == {"mars", "exp1", "exp2", "exp4", "asteroid", "exp5"}
 
 
 # ----- constants -------------------------------------------------------------

@@ -18,8 +18,15 @@ MARS = ExperimentSpec(
     description="Nominal Mars landing: a_env U(-0.2, 0.2) m/s^2, mass U(1800, 2200) kg",
     sim=NOMINAL,
     policies=("drdv", "mlp", "gru60"),
-    reproduces="none (baseline of the Mars experiments)",
+    reproduces="no paper table; the authors' implementation printed DR/DV and GRU-60 rows",
     drdv=drdv_for(NOMINAL),
+    # Not in the paper: the numbers the authors' implementation printed (REFERENCE.md).
+    paper=PaperTables(
+        position_caption="Nominal Mars: Norm of Terminal Position (m) (reference: the authors' implementation)",
+        velocity_caption="Nominal Mars: Norm of Terminal Velocity (m/s) (reference: the authors' implementation)",
+        position_m={"drdv": Stat(0.0, 0.0, 0.1), "gru60": Stat(0.3, 0.2, 1.3)},
+        velocity={"drdv": Stat(0.524, 0.243, 1.003), "gru60": Stat(1.222, 0.073, 1.566)},
+    ),
 )
 
 # Experiment 1: T_max raised to 24 000 N; with p = 0.5 the x or y thrust is
