@@ -60,6 +60,8 @@ class TrainConfig:
     grad_norm_clip: float = 30.0
     log_var_init: float = -1.0
     """Initial log-variance of the Gaussian policy."""
+    log_var_lr_scale: float = 1.0
+    """Learning rate of the log-variance relative to the policy's (how fast exploration can shrink)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
@@ -236,7 +238,10 @@ class PPO:
         self.value = ValueNet(obs_dim, cfg.recurrent)
         self.scaler = ObsScaler(obs_dim)
         self.base_policy_lr = cfg.policy_lr / math.sqrt(self.policy.trunk.hidden_size)
-        self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=self.base_policy_lr)
+        self.policy_opt = torch.optim.Adam([
+            {"params": list(self.policy.trunk.parameters()), "lr_scale": 1.0},
+            {"params": [self.policy.log_var], "lr_scale": cfg.log_var_lr_scale},
+        ], lr=self.base_policy_lr)
         self.value_opt = torch.optim.Adam(self.value.parameters(),
                                           lr=cfg.value_lr / math.sqrt(self.value.trunk.hidden_size))
         self.servo = ClipServo(cfg)
@@ -281,7 +286,7 @@ class PPO:
 
         # Policy: clipped surrogate, early stop on KL.
         for group in self.policy_opt.param_groups:
-            group["lr"] = self.base_policy_lr * self.servo.lr_multiplier
+            group["lr"] = self.base_policy_lr * self.servo.lr_multiplier * group["lr_scale"]
         eps = self.servo.clip
         kl, epochs = 0.0, 0
         for epoch in range(cfg.policy_epochs + 1):

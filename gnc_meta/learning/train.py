@@ -77,8 +77,11 @@ BOOKKEEPING = ("checkpoint_every",)  # TrainConfig fields that do not change the
 def _same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
     ignored = BOOKKEEPING + (("episodes",) if ignore_budget else ())
 
+    defaults = io.to_jsonable(TrainConfig())  # fields added since a checkpoint was written
+
     def core(ident: dict) -> dict:
-        return {**ident, "train": {k: v for k, v in ident["train"].items() if k not in ignored}}
+        train_cfg = {**defaults, **ident["train"]}
+        return {**ident, "train": {k: v for k, v in train_cfg.items() if k not in ignored}}
 
     return core(saved) == core(identity)
 
