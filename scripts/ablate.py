@@ -1,0 +1,56 @@
+"""Train-config ablations on a paper experiment, outside the paper's tables.
+
+    python scripts/ablate.py NAME POLICY key=value [key=value ...] [--experiment exp1]
+
+trains POLICY (mlp, gruT) on the experiment with TrainConfig fields overridden
+(e.g. scale_streams=false, log_var_lr_scale=6), resuming if a checkpoint exists, then
+evaluates it on the paper's 10,000 test episodes. Everything goes to
+results/ablations/NAME/POLICY/ with the usual manifests (the overrides are recorded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import torch
+
+from gnc_meta import evaluation, experiments
+from gnc_meta.guidance.catalog import parse_policy
+from gnc_meta.guidance.networks import load_policy
+from gnc_meta.learning.train import config_for, train
+
+
+def parse_value(text: str):
+    lowered = text.lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    return float(text)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("name")
+    parser.add_argument("policy")
+    parser.add_argument("overrides", nargs="*", help="TrainConfig field=value")
+    parser.add_argument("--experiment", default="exp1")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--results-dir", type=Path, default=Path("results") / "ablations")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    overrides = dict(item.split("=", 1) for item in args.overrides)
+    overrides = {key: parse_value(value) for key, value in overrides.items()}
+    spec = dataclasses.replace(experiments.get(args.experiment), name=args.name)
+    pid = parse_policy(args.policy)
+    cfg = config_for(pid, None, spec, **overrides)
+    resume = (args.results_dir / args.name / pid.name / "checkpoint.pt").exists()
+    result = train(spec, pid, cfg, seed=args.seed, results_dir=args.results_dir, resume=resume)
+    ev = evaluation.evaluate(spec.sim, load_policy(result.out_dir / "policy.pt"), 10_000, 0)
+    evaluation.save(ev, result.out_dir, {"experiment": args.experiment, "variant": overrides,
+                                         "policy": pid.name, "episodes": 10_000, "seed": 0})
+    print(ev.summary["position_m"], ev.summary["velocity_mps"], ev.summary["success_rate"])
+
+
+if __name__ == "__main__":
+    main()
