@@ -152,18 +152,17 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
 
     built = tables.build(spec, results_dir)
     for t in built:
-        rich_table = RichTable(title=f"{t.caption}  [dim](ours | paper)[/]")
+        counts = sorted({int(n) for n in t.frame["episodes"].dropna()})
+        episodes = f"{counts[0]:,} episodes" if len(counts) == 1 else "episodes: " + ", ".join(f"{n:,}" for n in counts)
+        rich_table = RichTable(title=f"{t.caption}\n[dim]ours ({episodes}) | paper[/]")
         rich_table.add_column("policy", no_wrap=True)
         for s in ("μ", "σ", "max"):
-            rich_table.add_column(s, justify="right")
+            rich_table.add_column(s, justify="right", no_wrap=True)
         for s in ("μ", "σ", "max"):
-            rich_table.add_column(f"paper {s}", justify="right", style="cyan")
-        rich_table.add_column("n", justify="right", style="dim", no_wrap=True, min_width=6)
+            rich_table.add_column(f"paper {s}", justify="right", style="cyan", no_wrap=True)
         for _, row in t.frame.iterrows():
             rich_table.add_row(row["label"], *(tables._fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
-                               *(tables._fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS),
-                               "--" if row["episodes"] is None or row["episodes"] != row["episodes"]
-                               else f"{int(row['episodes']):,}")
+                               *(tables._fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS))
         console.print(rich_table)
     if latex:
         path = tables.write_latex(spec, built, results_dir)
