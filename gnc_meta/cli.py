@@ -125,12 +125,12 @@ def evaluate(
         names = [p.name for p in chosen] if chosen else available_policies(spec, results_dir)
         for name in names:
             pid = parse_policy(name)
-            load_controller(spec, pid, results_dir)  # fail on a missing policy before any work
-            jobs.append((spec, pid))
+            # Loaded up front, so a missing or corrupt policy fails before any work.
+            jobs.append((spec, pid, load_controller(spec, pid, results_dir)))
     if not jobs:
         raise UserError("nothing to evaluate; train a policy first: gnc-meta train EXPERIMENT")
-    for spec, pid in jobs:
-        do_evaluate(spec, pid, episodes, seed, results_dir)
+    for spec, pid, controller in jobs:
+        do_evaluate(spec, pid, episodes, seed, results_dir, controller)
 
 
 @app.command()
@@ -161,8 +161,8 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
         for s in ("μ", "σ", "max"):
             rich_table.add_column(f"paper {s}", justify="right", style="cyan", no_wrap=True)
         for _, row in t.frame.iterrows():
-            rich_table.add_row(row["label"], *(tables._fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
-                               *(tables._fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS))
+            rich_table.add_row(row["label"], *(tables.fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
+                               *(tables.fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS))
         console.print(rich_table)
     if latex:
         path = tables.write_latex(spec, built, results_dir)
@@ -239,12 +239,12 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     return result
 
 
-def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path):
+def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controller=None):
     from gnc_meta import evaluation
     from gnc_meta.guidance.loading import load_controller, policy_path
     from gnc_meta.io import to_jsonable
 
-    controller = load_controller(spec, pid, results_dir)
+    controller = controller or load_controller(spec, pid, results_dir)
     with _progress() as bar:
         task = bar.add_task(f"{spec.name} {pid.name}", total=episodes)
         result = evaluation.evaluate(spec.sim, controller, episodes, seed,

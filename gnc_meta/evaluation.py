@@ -43,7 +43,8 @@ def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: 
     episodes that finished in it (for a progress bar)."""
     generator = torch.Generator().manual_seed(seed)
     sim = LanderSim(spec, episodes, generator)
-    start = sim.rows
+    start = sim.rows  # snapshots below: `step` rebinds the fields of sim.rows
+    mass0 = start.mass0.clone()
     cols = {
         "r0": start.r.clone(), "v0": start.v.clone(),
         "env_accel": start.env_accel.clone(), "thrust_scale": start.thrust_scale.clone(),
@@ -82,7 +83,7 @@ def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: 
             table[f"{key}_{axis}"] = arr[:, i]
     table["r_f_norm_m"] = cols["r_f"].norm(dim=-1).numpy()
     table["v_f_norm_mps"] = cols["v_f"].norm(dim=-1).numpy()
-    table["mass0_kg"] = start.mass0.numpy()
+    table["mass0_kg"] = mass0.numpy()
     for key, value in scalars.items():
         table[key] = value.numpy()
     table["outcome"] = [OUTCOME_NAMES[int(o)] for o in outcome]

@@ -78,7 +78,7 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
     return tables
 
 
-def _fmt(value, decimals: int) -> str:
+def fmt(value, decimals: int) -> str:
     return "--" if value is None or pd.isna(value) else f"{value:.{decimals}f}"
 
 
@@ -94,8 +94,8 @@ def to_latex(spec: ExperimentSpec, tables: list[Table]) -> str:
                 "\\cmidrule(lr){2-4} \\cmidrule(lr){5-7}",
                 "Statistic & $\\mu$ & $\\sigma$ & max & $\\mu$ & $\\sigma$ & max \\\\", "\\midrule"]
         for _, row in t.frame.iterrows():
-            cells = [_fmt(row[f"ours_{s}"], t.decimals) for s in STATS]
-            cells += [_fmt(row[f"paper_{s}"], t.decimals) for s in STATS]
+            cells = [fmt(row[f"ours_{s}"], t.decimals) for s in STATS]
+            cells += [fmt(row[f"paper_{s}"], t.decimals) for s in STATS]
             out.append(f"{row['label']} & " + " & ".join(cells) + " \\\\")
         out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
     return "\n".join(out)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat
+from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat, paper_tables
 from gnc_meta.guidance.drdv import DrdvConfig
 from gnc_meta.sim.spec import (AsteroidSpec, IntegrationSpec, LanderSpec, PulsedThrust, RewardSpec, ShapingField,
                                SphericalInitialConditions, TerminationSpec, VehicleSpec, box)
@@ -62,13 +62,12 @@ EXP5 = ExperimentSpec(
     policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
     reproduces="Experiment 5 tables (exp5_pos, exp5_vel)",
     drdv=ASTEROID_DRDV,
-    paper=PaperTables(
-        position_caption="Experiment 5: Norm of Terminal Position (m)",
-        velocity_caption="Experiment 5: Norm of Terminal Velocity (cm/s)",
-        position_m={"drdv": Stat(0.3, 1.9, 44.0), "mlp": Stat(0.1, 0.0, 0.3), "gru1": Stat(0.1, 0.1, 0.5),
-                    "gru20": Stat(0.1, 0.1, 0.5), "gru60": Stat(0.1, 0.1, 0.6)},
-        velocity={"drdv": Stat(7.5, 7.6, 85.7), "mlp": Stat(2.1, 0.7, 5.1), "gru1": Stat(2.6, 0.8, 16.9),
-                  "gru20": Stat(2.5, 0.9, 7.2), "gru60": Stat(2.5, 0.9, 7.9)},
+    paper=paper_tables(
+        "Experiment 5",
+        position_m={"drdv": (0.3, 1.9, 44.0), "mlp": (0.1, 0.0, 0.3), "gru1": (0.1, 0.1, 0.5),
+                    "gru20": (0.1, 0.1, 0.5), "gru60": (0.1, 0.1, 0.6)},
+        velocity={"drdv": (7.5, 7.6, 85.7), "mlp": (2.1, 0.7, 5.1), "gru1": (2.6, 0.8, 16.9),
+                  "gru20": (2.5, 0.9, 7.2), "gru60": (2.5, 0.9, 7.9)},
         velocity_unit="cm/s",
     ),
 )

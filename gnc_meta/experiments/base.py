@@ -29,6 +29,19 @@ class PaperTables:
     labels: dict[str, str] = field(default_factory=dict)  # the paper's row names
 
 
+def paper_tables(title: str, position_m: dict[str, tuple[float, float, float]],
+                 velocity: dict[str, tuple[float, float, float]], velocity_unit: str = "m/s",
+                 labels: dict[str, str] | None = None) -> PaperTables:
+    """The paper's usual pair, "TITLE: Norm of Terminal Position (m)" and "... Velocity (unit)",
+    from (mean, sigma, max) triples keyed by policy name."""
+    return PaperTables(
+        position_caption=f"{title}: Norm of Terminal Position (m)",
+        velocity_caption=f"{title}: Norm of Terminal Velocity ({velocity_unit})",
+        position_m={name: Stat(*row) for name, row in position_m.items()},
+        velocity={name: Stat(*row) for name, row in velocity.items()},
+        velocity_unit=velocity_unit, labels=labels or {})
+
+
 @dataclass(frozen=True)
 class ExperimentSpec:
     name: str

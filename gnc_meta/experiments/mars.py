@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat, drdv_for
+from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat, drdv_for, paper_tables
 from gnc_meta.sim.spec import EngineFailure, EstimateBias, LanderSpec, VehicleSpec, box
 
 NOMINAL = LanderSpec()
@@ -41,15 +41,14 @@ EXP1 = ExperimentSpec(
     policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
     reproduces="Experiment 1 tables (exp1_pos, exp1_vel)",
     drdv=drdv_for(EXP1_TEST),
-    paper=PaperTables(
-        position_caption="Experiment 1: Norm of Terminal Position (m)",
-        velocity_caption="Experiment 1: Norm of Terminal Velocity (m/s)",
-        position_m={"drdv": Stat(144.9, 227.5, 1322.9), "mlp": Stat(0.7, 0.3, 2.2),
-                    "gru1": Stat(0.9, 6.4, 511.2), "gru20": Stat(0.3, 0.2, 1.2),
-                    "gru60": Stat(0.3, 0.2, 1.3)},
-        velocity={"drdv": Stat(19.51, 19.90, 63.13), "mlp": Stat(1.00, 0.62, 4.76),
-                  "gru1": Stat(0.96, 0.74, 42.88), "gru20": Stat(0.98, 0.06, 1.15),
-                  "gru60": Stat(1.00, 0.06, 1.16)},
+    paper=paper_tables(
+        "Experiment 1",
+        position_m={"drdv": (144.9, 227.5, 1322.9), "mlp": (0.7, 0.3, 2.2),
+                    "gru1": (0.9, 6.4, 511.2), "gru20": (0.3, 0.2, 1.2),
+                    "gru60": (0.3, 0.2, 1.3)},
+        velocity={"drdv": (19.51, 19.90, 63.13), "mlp": (1.00, 0.62, 4.76),
+                  "gru1": (0.96, 0.74, 42.88), "gru20": (0.98, 0.06, 1.15),
+                  "gru60": (1.00, 0.06, 1.16)},
     ),
 )
 
@@ -62,15 +61,14 @@ EXP2 = ExperimentSpec(
     policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
     reproduces="Experiment 2 tables (exp2_pos, exp2_vel)",
     drdv=drdv_for(EXP2_SIM),
-    paper=PaperTables(
-        position_caption="Experiment 2: Norm of Terminal Position (m)",
-        velocity_caption="Experiment 2: Norm of Terminal Velocity (m/s)",
-        position_m={"drdv": Stat(0.4, 1.5, 19.6), "mlp": Stat(0.7, 0.2, 3.7),
-                    "gru1": Stat(0.4, 0.1, 0.8), "gru20": Stat(0.6, 0.1, 1.0),
-                    "gru60": Stat(0.6, 0.2, 1.1)},
-        velocity={"drdv": Stat(0.63, 0.96, 5.39), "mlp": Stat(0.92, 0.26, 5.25),
-                  "gru1": Stat(0.98, 0.42, 6.48), "gru20": Stat(1.17, 0.07, 1.36),
-                  "gru60": Stat(1.06, 0.05, 1.21)},
+    paper=paper_tables(
+        "Experiment 2",
+        position_m={"drdv": (0.4, 1.5, 19.6), "mlp": (0.7, 0.2, 3.7),
+                    "gru1": (0.4, 0.1, 0.8), "gru20": (0.6, 0.1, 1.0),
+                    "gru60": (0.6, 0.2, 1.1)},
+        velocity={"drdv": (0.63, 0.96, 5.39), "mlp": (0.92, 0.26, 5.25),
+                  "gru1": (0.98, 0.42, 6.48), "gru20": (1.17, 0.07, 1.36),
+                  "gru60": (1.06, 0.05, 1.21)},
     ),
 )
 
@@ -84,15 +82,14 @@ EXP4 = ExperimentSpec(
     policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
     reproduces="Experiment 4 tables (exp4_pos, exp4_vel)",
     drdv=drdv_for(EXP4_SIM),
-    paper=PaperTables(
-        position_caption="Experiment 4: Norm of Terminal Position (m)",
-        velocity_caption="Experiment 4: Norm of Terminal Velocity (m/s)",
-        position_m={"drdv": Stat(0.1, 1.7, 75.7), "mlp": Stat(0.9, 0.3, 3.3),
-                    "gru1": Stat(0.6, 0.7, 59.6), "gru20": Stat(0.6, 1.9, 183.8),
-                    "gru60": Stat(0.5, 0.4, 5.5)},
-        velocity={"drdv": Stat(0.48, 0.93, 20.14), "mlp": Stat(1.11, 0.11, 1.48),
-                  "gru1": Stat(1.11, 0.24, 22.39), "gru20": Stat(1.40, 0.25, 22.26),
-                  "gru60": Stat(1.31, 0.12, 1.69)},
+    paper=paper_tables(
+        "Experiment 4",
+        position_m={"drdv": (0.1, 1.7, 75.7), "mlp": (0.9, 0.3, 3.3),
+                    "gru1": (0.6, 0.7, 59.6), "gru20": (0.6, 1.9, 183.8),
+                    "gru60": (0.5, 0.4, 5.5)},
+        velocity={"drdv": (0.48, 0.93, 20.14), "mlp": (1.11, 0.11, 1.48),
+                  "gru1": (1.11, 0.24, 22.39), "gru20": (1.40, 0.25, 22.26),
+                  "gru60": (1.31, 0.12, 1.69)},
         labels={"mlp": "MLP"},
     ),
 )

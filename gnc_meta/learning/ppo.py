@@ -154,7 +154,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
     rollout = Rollout(
         obs=stack(obs_l), action=stack(act_l), logp=stack(logp_l),
         reward_shaping=stack(rs_l), reward_terminal=stack(rt_l),
-        mask=stack([m for m in mask_l]).bool(), h_policy=stack(h_l) if recurrent else None,
+        mask=stack(mask_l).bool(), h_policy=stack(h_l) if recurrent else None,
         stats={"r_f": r_f.norm(dim=-1), "v_f": v_f.norm(dim=-1), "success": success},
     )
     return rollout, torch.cat(raw_l)
@@ -256,6 +256,8 @@ class PPO:
             "target": chunk(value_targets(rollout, self.cfg), T)[keep],
         }
         data["h_pi"] = chunk_start(rollout.h_policy, T)[:, keep] if rollout.h_policy is not None else None
+        h_v = self.value_hidden(rollout)
+        data["h_v"] = chunk_start(h_v, T)[:, keep] if h_v is not None else None
         return data
 
     def value_hidden(self, rollout: Rollout) -> torch.Tensor | None:
@@ -271,10 +273,8 @@ class PPO:
 
     def update(self, rollout: Rollout) -> UpdateStats:
         cfg = self.cfg
-        T = cfg.unroll_steps if cfg.recurrent else 1
         data = self._chunks(rollout)
-        h_v_full = self.value_hidden(rollout)
-        h_v = chunk_start(h_v_full, T)[:, chunk(rollout.mask, T)[:, 0]] if h_v_full is not None else None
+        h_v = data["h_v"]
         mask, n = data["mask"], data["mask"].sum()
 
         with torch.no_grad():

@@ -10,7 +10,6 @@ Files under results/<experiment>/<policy>/:
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -184,6 +183,3 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
     })
     return TrainResult(out_dir, update, update * cfg.episodes_per_update, wall, False, frame)
 
-
-def replace_config(cfg: TrainConfig, **changes) -> TrainConfig:
-    return dataclasses.replace(cfg, **changes)

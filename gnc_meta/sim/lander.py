@@ -63,9 +63,6 @@ class Observation:
     velocity: torch.Tensor  # (N, 3) estimated v [m/s]
     initial_mass: torch.Tensor  # (N,) true mass at episode start [kg] (DR/DV is given it)
 
-    def select(self, mask: torch.Tensor) -> "Observation":
-        return Observation(*(getattr(self, f.name)[mask] for f in dataclasses.fields(self)))
-
 
 @dataclass
 class StepOutput:
