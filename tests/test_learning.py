@@ -260,3 +260,13 @@ def test_train_config_rejects_bad_unroll():
         TrainConfig(unroll_steps=0)
     assert TrainConfig(episodes=30_000).updates == 1000
     assert math.isclose(TrainConfig().kl_target, 0.001)
+
+
+def test_config_for_gives_recurrent_policies_faster_log_variance():
+    """Our documented choice (docs/findings.md): GRU policies' log-variance learns faster,
+    the MLP's at the plain rate; an explicit override still wins."""
+    spec = experiments.get("exp1")
+    gru, mlp = config_for(parse_policy("gru60"), None, spec), config_for(parse_policy("mlp"), None, spec)
+    assert (gru.recurrent, gru.unroll_steps, gru.log_var_lr_scale) == (True, 60, 6.0)
+    assert (mlp.recurrent, mlp.log_var_lr_scale) == (False, 1.0)
+    assert config_for(parse_policy("gru20"), None, spec, log_var_lr_scale=2.0).log_var_lr_scale == 2.0

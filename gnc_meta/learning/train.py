@@ -36,12 +36,23 @@ class CheckpointError(UserError):
     pass
 
 
+# Our choice, not the paper's (docs/fidelity.md, docs/findings.md): with the
+# log-variance learning at the policy's rate, the GRU policies' touchdown speed
+# drifts up to 4-6 m/s late in training on exp1; six times faster lets the
+# exploration noise shrink in time and keeps them landing softly. The MLP does
+# worse with it, so it keeps the plain rate.
+RECURRENT_LOG_VAR_LR_SCALE = 6.0
+
+
 def config_for(policy: PolicyId, episodes: int | None, spec: ExperimentSpec, **overrides) -> TrainConfig:
     """The TrainConfig of a policy name: mlp -> no GRU; gruT -> GRU unrolled T steps."""
     if not policy.learned:
         raise UserError("DR/DV is not trained; use gnc-meta evaluate --policy drdv")
-    return TrainConfig(episodes=episodes or spec.train_episodes, recurrent=policy.kind == "gru",
-                       unroll_steps=policy.steps or 1, **overrides)
+    recurrent = policy.kind == "gru"
+    fields = {"episodes": episodes or spec.train_episodes, "recurrent": recurrent,
+              "unroll_steps": policy.steps or 1,
+              "log_var_lr_scale": RECURRENT_LOG_VAR_LR_SCALE if recurrent else 1.0}
+    return TrainConfig(**(fields | overrides))
 
 
 def _identity(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int) -> dict:
