@@ -267,7 +267,7 @@ def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controll
 
 TRAIN_EPISODES = typer.Option(None, "--episodes", help="Training budget in episodes (default: the paper's, 30,000).")
 SEED = typer.Option(0, "--seed", help="Seed of training (and of the test episodes).")
-STEPS = typer.Option(None, "--steps", help="Train a GRU (meta-RL) policy unrolled T steps (implies --policy gru).")
+STEPS = typer.Option(None, "--steps", help="The GRU (meta-RL) policy whose recurrent layer is unrolled T steps in training (implies --policy gru).")
 POLICY = typer.Option(None, "--policy", help="mlp (the paper's RL), gru (with --steps) or drdv.")
 RESUME = typer.Option(False, "--resume", help="Continue an interrupted training from its last checkpoint.")
 RESTART = typer.Option(False, "--restart", help="Discard an existing checkpoint and train from scratch.")
