@@ -1,0 +1,46 @@
+"""Terminal statistics of committed test episodes, binned by one episode column.
+
+    python scripts/breakdown.py mars-gravity env_accel_z --bins -4.2 -3 -1 1 3 4.2
+
+reads results/EXPERIMENT/POLICY/episodes.csv.gz for every policy evaluated there and
+prints, per bin, the mean |r_f| (m), mean |v_f| (m/s) and the share of episodes that
+landed within the limits. Useful to see which episode parameter a policy fails on
+(for example the per-episode gravity of mars-gravity, env_accel_z = g_z + a_env_z).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+
+from gnc_meta.guidance.catalog import parse_policy, sort_key
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("experiment")
+    parser.add_argument("column", help="a column of episodes.csv.gz, e.g. env_accel_z or mass0_kg")
+    parser.add_argument("--bins", type=float, nargs="+", required=True, help="bin edges")
+    parser.add_argument("--results-dir", type=Path, default=Path("results"))
+    args = parser.parse_args()
+    files = sorted((args.results_dir / args.experiment).glob("*/episodes.csv.gz"), key=lambda p: sort_key(p.parent.name))
+    if not files:
+        raise SystemExit(f"no evaluated policies under {args.results_dir / args.experiment}; "
+                         f"run gnc-meta evaluate {args.experiment} first")
+    rows = []
+    for path in files:
+        episodes = pd.read_csv(path)
+        if args.column not in episodes:
+            raise SystemExit(f"{path} has no column {args.column!r}; columns: {', '.join(episodes.columns)}")
+        groups = episodes.groupby(pd.cut(episodes[args.column], args.bins), observed=True)
+        for interval, group in groups:
+            rows.append({"policy": parse_policy(path.parent.name).label, args.column: str(interval),
+                         "episodes": len(group), "r_f_m": group["r_f_norm_m"].mean(),
+                         "v_f_mps": group["v_f_norm_mps"].mean(), "success_%": 100 * group["success"].mean()})
+    print(pd.DataFrame(rows).to_string(index=False, float_format=lambda x: f"{x:.2f}"))
+
+
+if __name__ == "__main__":
+    main()
