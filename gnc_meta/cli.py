@@ -164,6 +164,10 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
             rich_table.add_row(row["label"], *(tables.fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
                                *(tables.fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS))
         console.print(rich_table)
+    console.print(f"[dim]within the landing limits (bonus earned):[/] {tables.within_limits(built[0])}",
+                  highlight=False)
+    for note in tables.not_landed_notes(built[0]):
+        console.print(f"[yellow]note[/] {note}", highlight=False)
     if latex:
         path = tables.write_latex(spec, built, results_dir)
         console.print(tables.to_latex(spec, built), markup=False, highlight=False)

@@ -61,6 +61,10 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
             label = (paper.labels.get(name) if paper else None) or parse_policy(name).label
             row = {"policy": name, "label": label,
                    "episodes": summary["episodes"] if summary else None}
+            outcomes = summary.get("outcomes", {}) if summary else {}
+            row["within_limits"] = summary.get("success_rate") if summary else None
+            row["timeouts"] = outcomes.get("timeout") if summary else None
+            row["diverged"] = outcomes.get("diverged") if summary else None
             for s in STATS:
                 row[f"ours_{s}"] = summary[key][s] * scale if summary else None
             ref = None
@@ -78,8 +82,33 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
     return tables
 
 
+def within_limits(table: Table) -> str:
+    """'DR/DV 9.0 %, RL 53.9 %, ...': the share of test episodes that earned the landing bonus."""
+    evaluated = table.frame[table.frame["episodes"].notna()]
+    return ", ".join(f"{row['label']} {fmt_percent(row['within_limits'])}" for _, row in evaluated.iterrows())
+
+
+def not_landed_notes(table: Table) -> list[str]:
+    """One line per policy whose test episodes did not all end on the ground. Their |r_f| and
+    |v_f| are the state when the episode stopped, so a hovering policy can look precise."""
+    notes = []
+    for _, row in table.frame.iterrows():
+        timeouts, diverged = (0 if pd.isna(row[k]) else int(row[k]) for k in ("timeouts", "diverged"))
+        if timeouts or diverged:
+            ended = " and ".join(part for part in (
+                f"{timeouts:,} ended at the time limit" if timeouts else "",
+                f"{diverged:,} diverged" if diverged else "") if part)
+            notes.append(f"{row['label']}: {ended} (of {int(row['episodes']):,} test episodes); "
+                         "their terminal state is where they stopped, not a touchdown.")
+    return notes
+
+
 def fmt(value, decimals: int) -> str:
     return "--" if value is None or pd.isna(value) else f"{value:.{decimals}f}"
+
+
+def fmt_percent(fraction) -> str:
+    return "--" if fraction is None or pd.isna(fraction) else f"{100 * fraction:.1f} %"
 
 
 def to_latex(spec: ExperimentSpec, tables: list[Table]) -> str:
@@ -97,7 +126,9 @@ def to_latex(spec: ExperimentSpec, tables: list[Table]) -> str:
             cells = [fmt(row[f"ours_{s}"], t.decimals) for s in STATS]
             cells += [fmt(row[f"paper_{s}"], t.decimals) for s in STATS]
             out.append(f"{row['label']} & " + " & ".join(cells) + " \\\\")
-        out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
+        out += ["\\bottomrule", "\\end{tabular}"]
+        out += [f"\\par\\footnotesize {note}" for note in not_landed_notes(t)]
+        out += ["\\end{table}", ""]
     return "\n".join(out)
 
 

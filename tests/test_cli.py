@@ -99,6 +99,35 @@ def test_table_latex_and_csv(evaluated):
     assert drdv["episodes"] == 200
 
 
+def test_table_flags_episodes_that_did_not_land(evaluated, tmp_path):
+    """A policy that hovers until the time limit has a small |r_f|; the table must say so."""
+    import shutil
+
+    assert evaluated["second"].exit_code == 0
+    results = tmp_path / "results"
+    shutil.copytree(evaluated["results"], results)
+    summary_path = results / "exp1" / "drdv" / "summary.json"
+    summary = json.loads(summary_path.read_text())
+    assert "timeout" not in result_text(invoke("table", "exp1", "--results-dir", results))
+    summary["outcomes"] = {"landed": 150, "timeout": 37, "diverged": 13}
+    summary_path.write_text(json.dumps(summary))
+    result = invoke("table", "exp1", "--latex", "--csv", "--results-dir", results)
+    assert result.exit_code == 0, (result.output, result.exception)
+    text = result_text(result)
+    assert "37 ended at the time limit and 13 diverged (of 200 test episodes)" in text
+    assert f"{100 * summary['success_rate']:.1f} %" in text  # the in-limits column
+    tex = (results / "exp1" / "table.tex").read_text()
+    assert "\\footnotesize DR/DV: 37 ended at the time limit" in tex
+    csv = pd.read_csv(results / "exp1" / "table.csv").set_index(["quantity", "policy"])
+    assert csv.loc[("position", "drdv"), "timeouts"] == 37
+    assert csv.loc[("position", "drdv"), "within_limits"] == pytest.approx(summary["success_rate"])
+
+
+def result_text(result) -> str:
+    """stdout with rich's line wrapping undone."""
+    return " ".join(result.stdout.split())
+
+
 # ------------------------------------------------------------------ errors
 def test_unknown_experiment(tmp_path):
     result = invoke("evaluate", "exp99", "--policy", "drdv", "--episodes", 5, "--results-dir", tmp_path)
