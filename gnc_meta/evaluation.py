@@ -7,6 +7,7 @@ with the same seed meets exactly the same episodes.
 
 from __future__ import annotations
 
+import gzip
 import resource
 import time
 from dataclasses import dataclass
@@ -122,8 +123,9 @@ def evaluate(spec: LanderSpec, controller: Controller, episodes: int, seed: int,
 def save(result: Evaluation, out_dir: Path, config: dict) -> None:
     """Write episodes, summary and manifest atomically under `out_dir`."""
     io.ensure_dir(out_dir)
-    io.atomic_write(out_dir / EPISODES_FILE, lambda p: result.episodes.to_csv(
-        p, index=False, float_format="%.6g", compression="gzip"))
+    # gzip.compress stores no file name or time, so the same episodes give the same bytes.
+    csv_text = result.episodes.to_csv(index=False, float_format="%.6g")
+    io.atomic_write(out_dir / EPISODES_FILE, lambda p: p.write_bytes(gzip.compress(csv_text.encode(), mtime=0)))
     io.write_json(out_dir / SUMMARY_FILE, result.summary)
     manifest = {
         **config,

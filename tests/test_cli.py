@@ -26,9 +26,10 @@ def evaluated(tmp_path_factory):
     out_dir = results / "exp1" / "drdv"
     summary_first = (out_dir / "summary.json").read_bytes() if first.exit_code == 0 else None
     manifest_first = (out_dir / "manifest.json").read_bytes() if first.exit_code == 0 else None
+    episodes_first = (out_dir / "episodes.csv.gz").read_bytes() if first.exit_code == 0 else None
     second = invoke(*args)
     return dict(results=results, out_dir=out_dir, first=first, second=second,
-                summary_first=summary_first, manifest_first=manifest_first)
+                summary_first=summary_first, manifest_first=manifest_first, episodes_first=episodes_first)
 
 
 def test_list():
@@ -71,6 +72,8 @@ def test_evaluate_is_reproducible(evaluated):
     assert second.exit_code == 0, (second.output, second.exception)
     assert evaluated["summary_first"] is not None
     assert (evaluated["out_dir"] / "summary.json").read_bytes() == evaluated["summary_first"]
+    # Byte for byte, so re-evaluating a committed policy leaves git clean.
+    assert (evaluated["out_dir"] / "episodes.csv.gz").read_bytes() == evaluated["episodes_first"]
 
 
 def test_table_shows_paper_value(evaluated):
