@@ -61,10 +61,9 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
             label = (paper.labels.get(name) if paper else None) or parse_policy(name).label
             row = {"policy": name, "label": label,
                    "episodes": summary["episodes"] if summary else None}
-            outcomes = summary.get("outcomes", {}) if summary else {}
-            row["within_limits"] = summary.get("success_rate") if summary else None
-            row["timeouts"] = outcomes.get("timeout") if summary else None
-            row["diverged"] = outcomes.get("diverged") if summary else None
+            outcomes = (summary or {}).get("outcomes", {})
+            row["within_limits"] = (summary or {}).get("success_rate")
+            row["timeouts"], row["diverged"] = outcomes.get("timeout"), outcomes.get("diverged")
             for s in STATS:
                 row[f"ours_{s}"] = summary[key][s] * scale if summary else None
             ref = None
@@ -94,11 +93,13 @@ def not_landed_notes(table: Table) -> list[str]:
     notes = []
     for _, row in table.frame.iterrows():
         timeouts, diverged = (0 if pd.isna(row[k]) else int(row[k]) for k in ("timeouts", "diverged"))
-        if timeouts or diverged:
-            ended = " and ".join(part for part in (
-                f"{timeouts:,} ended at the time limit" if timeouts else "",
-                f"{diverged:,} diverged" if diverged else "") if part)
-            notes.append(f"{row['label']}: {ended} (of {int(row['episodes']):,} test episodes); "
+        parts = []
+        if timeouts:
+            parts.append(f"{timeouts:,} ended at the time limit")
+        if diverged:
+            parts.append(f"{diverged:,} diverged")
+        if parts:
+            notes.append(f"{row['label']}: {' and '.join(parts)} (of {int(row['episodes']):,} test episodes); "
                          "their terminal state is where they stopped, not a touchdown.")
     return notes
 

@@ -15,7 +15,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from gnc_meta.guidance.catalog import parse_policy, sort_key
+from gnc_meta import tables
+from gnc_meta.evaluation import EPISODES_FILE
+from gnc_meta.guidance.catalog import parse_policy
 
 
 def main() -> None:
@@ -25,7 +27,8 @@ def main() -> None:
     parser.add_argument("--bins", type=float, nargs="+", required=True, help="bin edges")
     parser.add_argument("--results-dir", type=Path, default=Path("results"))
     args = parser.parse_args()
-    files = sorted((args.results_dir / args.experiment).glob("*/episodes.csv.gz"), key=lambda p: sort_key(p.parent.name))
+    policies = tables.evaluated_policies(args.results_dir, args.experiment)
+    files = [args.results_dir / args.experiment / name / EPISODES_FILE for name in policies]
     if not files:
         raise SystemExit(f"no evaluated policies under {args.results_dir / args.experiment}; "
                          f"run gnc-meta evaluate {args.experiment} first")

@@ -118,7 +118,7 @@ def test_table_flags_episodes_that_did_not_land(evaluated, tmp_path):
     assert result.exit_code == 0, (result.output, result.exception)
     text = result_text(result)
     assert "37 ended at the time limit and 13 diverged (of 200 test episodes)" in text
-    assert f"{100 * summary['success_rate']:.1f} %" in text  # the in-limits column
+    assert f"{100 * summary['success_rate']:.1f} %" in text  # the within-limits line
     tex = (results / "exp1" / "table.tex").read_text()
     assert "\\footnotesize DR/DV: 37 ended at the time limit" in tex
     csv = pd.read_csv(results / "exp1" / "table.csv").set_index(["quantity", "policy"])
