@@ -4,6 +4,7 @@ servo, a memory task, a tiny Mars training that improves, checkpoints and resume
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pandas as pd
 import pytest
@@ -262,11 +263,14 @@ def test_train_config_rejects_bad_unroll():
     assert math.isclose(TrainConfig().kl_target, 0.001)
 
 
-def test_config_for_gives_recurrent_policies_faster_log_variance():
-    """Our documented choice (docs/findings.md): GRU policies' log-variance learns faster,
-    the MLP's at the plain rate; an explicit override still wins."""
+def test_config_for_gives_every_policy_the_authors_log_variance_rate():
+    """One training configuration for every policy kind: the authors' k-row log-variance
+    moves k = floor(10 * h3 / 48) = 6 times the policy rate, MLP and GRU alike
+    (REFERENCE); only the network kind and unroll differ; an explicit override still wins."""
     spec = experiments.get("exp1")
     gru, mlp = config_for(parse_policy("gru60"), None, spec), config_for(parse_policy("mlp"), None, spec)
-    assert (gru.recurrent, gru.unroll_steps, gru.log_var_lr_scale) == (True, 60, 6.0)
-    assert (mlp.recurrent, mlp.log_var_lr_scale) == (False, 1.0)
+    h3 = PPO(spec.training_sim.obs_dim, 3, mlp).policy.trunk.l3.out_features
+    assert (gru.recurrent, gru.unroll_steps, gru.log_var_lr_scale) == (True, 60, math.floor(10 * h3 / 48))
+    assert (mlp.recurrent, mlp.log_var_lr_scale) == (False, math.floor(10 * h3 / 48))
+    assert replace(gru, recurrent=False, unroll_steps=1) == mlp
     assert config_for(parse_policy("gru20"), None, spec, log_var_lr_scale=2.0).log_var_lr_scale == 2.0

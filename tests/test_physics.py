@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from gnc_meta.sim import physics
 from gnc_meta.sim.lander import DIVERGED, LANDED, RUNNING, TIMEOUT, LanderSim
 from gnc_meta.sim.shaping import target_velocity
-from gnc_meta.sim.spec import (EngineFailure, EstimateBias, LanderSpec, ShapingField, VehicleSpec,
+from gnc_meta.sim.spec import (EngineFailure, EstimateBias, LanderSpec, RewardSpec, ShapingField, VehicleSpec,
                                box)
 
 F64 = torch.float64
@@ -470,7 +470,8 @@ def test_one_step_shaping_reward_by_hand():
     ((0.5, 0.0, 0.1), (1.0, 0.0, -1.0), 0.0),     # glideslope 45 deg < 79 deg
 ], ids=["good", "too-fast", "too-far", "glideslope"])
 def test_terminal_bonus(r, v, bonus):
-    sim = one_row_sim(r=r, v=v)
+    spec = replace(LanderSpec(), reward=RewardSpec(glideslope="velocity"))
+    sim = one_row_sim(spec, r=r, v=v)
     out = sim.step(torch.zeros(1, 3, dtype=F64))  # T_min straight up
     assert bool(out.terminated[0]) and not bool(out.truncated[0])
     assert int(out.outcome[0]) == LANDED
@@ -535,3 +536,36 @@ def test_divergence_is_truncation():
     # sqrt(x^2 + 1000^2) > 1500 m once x > 1118 m, i.e. t ~ 21.2 s.
     t = float(sim.rows.t[0])
     assert 20.5 < t < 22.5, t
+
+
+def test_path_glideslope_against_a_hand_computed_path():
+    """gs = |dz| / |dxy| from the latest earlier position more than 2 m away in altitude;
+    none -> gs = 100 (REFERENCE)."""
+    path = t64([[[30.0, 0.0, 10.0], [4.0, 0.0, 4.0], [3.0, 0.0, 3.0], [1.0, 0.0, 1.5], [0.0, 0.0, 0.0]],
+                [[0.0, 0.0, 1.0], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
+    r = t64([[0.5, 0.0, -0.1], [0.2, 0.0, -0.1]])
+    count = torch.tensor([4, 2])  # the last position of row 0 and three of row 1 are not stored yet
+    got = physics.path_glideslope_deg(path, count, r, 2.0)
+    # Row 0: [3, 0, 3] is the latest more than 2 m above z = -0.1 ([1, 0, 1.5] is only 1.6 m).
+    assert torch.allclose(got, torch.rad2deg(torch.atan(t64([3.1 / 2.5, 100.0]))))
+
+
+def test_path_glideslope_bonus_follows_the_path_not_the_touchdown_velocity():
+    """A vertical descent touching down with a sideways kick earns the bonus under the path
+    definition and loses it under the velocity angle; a 45 deg approach loses it under both."""
+    def final_bonus(definition, slope):
+        spec = replace(LanderSpec(), reward=RewardSpec(glideslope=definition))
+        sim = one_row_sim(spec, r=(0.0, 0.0, 3.0), v=(0.0, 0.0, -1.2))
+        for z in (3.0, 2.5, 2.0, 1.5, 1.0, 0.5):  # the navigation-step positions, set by hand
+            sim.rows.r, sim.rows.v = t64([[slope * z, 0.0, z]]), t64([[-slope * 1.2, 0.0, -1.2]])
+            assert not bool(sim.step(torch.zeros(1, 3, dtype=F64)).terminated[0])
+        kick = -1.2 if slope else 0.6  # the last step's lateral velocity
+        sim.rows.r, sim.rows.v = t64([[slope * 0.1, 0.0, 0.1]]), t64([[kick, 0.0, -1.2]])
+        out = sim.step(torch.zeros(1, 3, dtype=F64))
+        assert bool(out.terminated[0]) and float(sim.rows.v.norm()) < 2.0
+        return float(out.reward_terminal[0])
+
+    assert final_bonus("path", 0.0) == 10.0
+    assert final_bonus("velocity", 0.0) == 0.0
+    assert final_bonus("path", 1.0) == 0.0
+    assert final_bonus("velocity", 1.0) == 0.0

@@ -28,7 +28,8 @@ ASTEROID_SIM = LanderSpec(
     observe_altitude=False,
     shaping=ShapingField(tau1_s=250.0, piecewise=False, v0_mps=0.5),
     reward=RewardSpec(alpha=-1.0, beta=-0.01, bias=0.01, bonus=10.0, r_lim_m=1.0, v_lim_mps=0.2,
-                      glideslope_min_deg=None, effort_scale_n=2.0),
+                      glideslope_min_deg=None, effort_scale_n=2.0,
+                      glideslope="velocity"),  # no glideslope condition; the statistic needs no path
     termination=TerminationSpec(time_limit_s=5000.0, divergence_m=500.0),
     integration=IntegrationSpec(dt_s=2.0, nav_period_s=6.0),
 )

@@ -60,8 +60,11 @@ class TrainConfig:
     grad_norm_clip: float = 30.0
     log_var_init: float = -1.0
     """Initial log-variance of the Gaussian policy."""
-    log_var_lr_scale: float = 1.0
-    """Learning rate of the log-variance relative to the policy's (how fast exploration can shrink)."""
+    log_var_lr_scale: float = 6.0
+    """Learning rate of the log-variance relative to the policy's (how fast exploration can shrink).
+    The authors store the log-variance as a k-row matrix summed over its rows,
+    k = floor(10 * h3 / 48) = 6 for every network of the paper (h3 = 10 * act_dim = 30);
+    each row takes the same Adam step, so the sum moves k times the policy rate (REFERENCE)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
@@ -227,6 +230,8 @@ class UpdateStats:
     lr_multiplier: float
     policy_epochs: int
     value_loss: float
+    explained_variance: float
+    """1 - Var(target - V) / Var(target) over the update's steps, V before the value epochs."""
 
 
 class PPO:
@@ -319,7 +324,12 @@ class PPO:
             torch.nn.utils.clip_grad_norm_(self.value.parameters(), cfg.grad_norm_clip)
             self.value_opt.step()
             value_loss = float(loss.detach())
-        return UpdateStats(kl, self.servo.clip, self.servo.lr_multiplier, epochs, value_loss)
+        t_mean = (target * mask).sum() / n
+        t_var = (((target - t_mean) ** 2) * mask).sum() / n
+        r = target - v_old
+        r_var = (((r - (r * mask).sum() / n) ** 2) * mask).sum() / n
+        explained = float(1.0 - r_var / t_var.clamp_min(1e-12))
+        return UpdateStats(kl, self.servo.clip, self.servo.lr_multiplier, epochs, value_loss, explained)
 
     def state_dict(self) -> dict:
         return {"policy": self.policy.state_dict(), "value": self.value.state_dict(),

@@ -36,22 +36,12 @@ class CheckpointError(UserError):
     pass
 
 
-# Our choice, not the paper's (docs/fidelity.md, docs/findings.md): with the
-# log-variance learning at the policy's rate, the GRU policies' touchdown speed
-# drifts up to 4-6 m/s late in training on exp1; six times faster lets the
-# exploration noise shrink in time and keeps them landing softly. The MLP does
-# worse with it, so it keeps the plain rate.
-RECURRENT_LOG_VAR_LR_SCALE = 6.0
-
-
 def config_for(policy: PolicyId, episodes: int | None, spec: ExperimentSpec, **overrides) -> TrainConfig:
     """The TrainConfig of a policy name: mlp -> no GRU; gruT -> GRU unrolled T steps."""
     if not policy.learned:
         raise UserError("DR/DV is not trained; use gnc-meta evaluate --policy drdv")
-    recurrent = policy.kind == "gru"
-    fields = {"episodes": episodes or spec.train_episodes, "recurrent": recurrent,
-              "unroll_steps": policy.steps or 1,
-              "log_var_lr_scale": RECURRENT_LOG_VAR_LR_SCALE if recurrent else 1.0}
+    fields = {"episodes": episodes or spec.train_episodes, "recurrent": policy.kind == "gru",
+              "unroll_steps": policy.steps or 1}
     return TrainConfig(**(fields | overrides))
 
 
@@ -167,7 +157,7 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
                 "success_rate": float(rollout.stats["success"].float().mean()),
                 "return_mean": float(ret.mean()), "kl": stats.kl, "clip": stats.clip,
                 "lr_multiplier": stats.lr_multiplier, "policy_epochs": stats.policy_epochs,
-                "value_loss": stats.value_loss,
+                "value_loss": stats.value_loss, "explained_variance": stats.explained_variance,
                 "policy_std": float((0.5 * ppo.policy.log_var.detach()).exp().mean()),
                 "env_steps": rollout.steps, "update_s": time.perf_counter() - t_update,
             }

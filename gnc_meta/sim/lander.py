@@ -96,6 +96,11 @@ class LanderSim:
         if spec.asteroid is not None:
             self.target = torch.tensor(spec.asteroid.target_position_m, dtype=dtype)
         self.rows = self.sample_rows(num_episodes)
+        # Navigation-step positions of each episode (slot = Rows.episode), for the
+        # path glideslope; slots are reused by reset_rows, whose t restarts at 0.
+        self.path = (torch.zeros(num_episodes, self.max_steps + 1, 3, dtype=dtype)
+                     if spec.reward.glideslope == "path" else None)
+        self.path_count = torch.zeros(num_episodes, dtype=torch.long)
 
     # ----- episode start -------------------------------------------------
     def sample_rows(self, n: int, first_episode: int = 0) -> Rows:
@@ -140,6 +145,7 @@ class LanderSim:
             new = self.sample_rows(k)
             new.episode = self.rows.episode[mask]
             self.rows.assign(mask, new)
+            self.path_count[new.episode] = 0
 
     def remove(self, mask: torch.Tensor) -> None:
         """Drop the rows where mask is True (finished episodes)."""
@@ -195,6 +201,11 @@ class LanderSim:
         mdot = physics.mass_flow(thrust, veh.isp_s, veh.g_ref_mps2)
         r, v, m, t = rows.r, rows.v, rows.m, rows.t
         dt = spec.integration.dt_s
+        if self.path is not None:
+            # Rows kept stepping after their end (masked out) must not index past the buffer.
+            k = self.path_count[rows.episode].clamp(max=self.max_steps)
+            self.path[rows.episode, k] = r
+            self.path_count[rows.episode] = k + 1
         landed = r[:, 2] < 0
         for _ in range(spec.integration.substeps):
             r_new, v_new, m_new = self._integrate(r, v, m, thrust, mdot)
@@ -213,8 +224,9 @@ class LanderSim:
         shaping = (rew.alpha * (v - v_targ).norm(dim=-1)
                    + rew.beta * thrust.norm(dim=-1) / spec.effort_scale_n + rew.bias)
         success = landed & (r.norm(dim=-1) < rew.r_lim_m) & (v.norm(dim=-1) < rew.v_lim_mps)
-        if rew.glideslope_min_deg is not None:
-            success &= physics.glideslope_deg(v) > rew.glideslope_min_deg
+        if rew.glideslope_min_deg is not None and bool(success.any()):
+            touched = success.clone()
+            success[touched] = self.glideslope_deg(touched) > rew.glideslope_min_deg
         terminal = rew.bonus * success.to(self.dtype)
 
         dist = r.norm(dim=-1)
@@ -234,9 +246,18 @@ class LanderSim:
             "episode": rows.episode,
             "r": rows.r, "v": rows.v,
             "fuel_kg": rows.mass0 - rows.m,
-            "glideslope_deg": physics.glideslope_deg(rows.v),
+            "glideslope_deg": self.glideslope_deg(mask),
             "time_s": rows.t,
         }
+
+    def glideslope_deg(self, mask: torch.Tensor) -> torch.Tensor:
+        """Glideslope of the rows in `mask` at their current state (call right after
+        `step`), measured as RewardSpec.glideslope says."""
+        rows = self.rows.select(mask)
+        if self.path is None:
+            return physics.velocity_glideslope_deg(rows.v)
+        return physics.path_glideslope_deg(self.path[rows.episode], self.path_count[rows.episode], rows.r,
+                                           self.spec.reward.glideslope_ref_height_m)
 
     @property
     def max_steps(self) -> int:

@@ -99,7 +99,30 @@ def rk4_step_constant_accel(r, v, m, thrust, mdot, accel, dt: float, dry_mass: f
     return r_new, v_new, m_end
 
 
-def glideslope_deg(v: torch.Tensor) -> torch.Tensor:
-    """Touchdown glideslope: elevation angle of the descent direction,
-    atan(|v_z| / |v_xy|) in degrees (90 = straight down). (N, 3) -> (N,)."""
+def velocity_glideslope_deg(v: torch.Tensor) -> torch.Tensor:
+    """Glideslope as the elevation angle of the velocity, atan(|v_z| / |v_xy|) in
+    degrees (90 = straight down). (N, 3) -> (N,)."""
     return torch.rad2deg(torch.atan2(v[..., 2].abs(), v[..., :2].norm(dim=-1)))
+
+
+# gs of the authors' path angle when no earlier position is far enough above (REFERENCE).
+PATH_GLIDESLOPE_NONE = 100.0
+
+
+def path_glideslope_deg(path: torch.Tensor, count: torch.Tensor, r: torch.Tensor,
+                        ref_height_m: float) -> torch.Tensor:
+    """Glideslope as the authors measure it (REFERENCE, 'Mars environment'): the
+    elevation angle of the path from r_ref to r, where r_ref is the latest earlier
+    navigation-step position whose altitude differs from z by more than
+    `ref_height_m`; gs = |z_ref - z| / |xy_ref - xy| (PATH_GLIDESLOPE_NONE when
+    there is no such position), returned as atan(gs) in degrees.
+
+    path (N, K, 3) navigation-step positions, of which the first count (N,) are
+    valid; r (N, 3) the current position. -> (N,)."""
+    k = torch.arange(path.shape[1])
+    far = ((path[..., 2] - r[:, None, 2]).abs() > ref_height_m) & (k < count[:, None])
+    last = torch.where(far, k, -1).amax(dim=1)  # -1: none
+    ref = path[torch.arange(path.shape[0]), last.clamp_min(0)]
+    gs = (ref[:, 2] - r[:, 2]).abs() / (ref[:, :2] - r[:, :2]).norm(dim=-1)
+    gs = torch.where(last >= 0, gs, torch.full_like(gs, PATH_GLIDESLOPE_NONE))
+    return torch.rad2deg(torch.atan(gs))

@@ -183,8 +183,17 @@ class RewardSpec:
     bonus: float = 10.0  # the paper's eta
     r_lim_m: float = 5.0
     v_lim_mps: float = 2.0
-    glideslope_min_deg: float | None = 79.0  # None: no glideslope condition
+    glideslope_min_deg: float | None = 79.0  # None: no glideslope condition (the authors: atan 5.0 = 78.69)
     effort_scale_n: float | None = None
+    # How the glideslope is measured (the paper does not say; docs/fidelity.md):
+    # "path": the authors' path angle from the latest navigation-step position more than
+    # glideslope_ref_height_m above or below the touchdown; "velocity": atan(|v_z| / |v_xy|).
+    glideslope: str = "path"
+    glideslope_ref_height_m: float = 2.0
+
+    def __post_init__(self):
+        if self.glideslope not in ("path", "velocity"):
+            raise ValueError(f"RewardSpec.glideslope must be 'path' or 'velocity', got {self.glideslope!r}")
 
 
 @dataclass(frozen=True)
