@@ -107,9 +107,10 @@ def evaluate(
     results_dir: Path = RESULTS_DIR,
 ):
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
-    under RESULTS_DIR/<experiment>/<policy>/."""
+    under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/).
+    Every training seed found is evaluated, all on the same test episodes."""
     from gnc_meta.guidance.catalog import parse_policy
-    from gnc_meta.guidance.loading import available_policies, load_controller
+    from gnc_meta.guidance.loading import available_policies, load_controller, trained_seeds
     from gnc_meta.io import ensure_dir
 
     positive("--episodes", episodes)
@@ -125,12 +126,14 @@ def evaluate(
         names = [p.name for p in chosen] if chosen else available_policies(spec, results_dir)
         for name in names:
             pid = parse_policy(name)
-            # Loaded up front, so a missing or corrupt policy fails before any work.
-            jobs.append((spec, pid, load_controller(spec, pid, results_dir)))
+            # Every training seed of the row, on the same test episodes; loaded up front,
+            # so a missing or corrupt policy fails before any work.
+            for train_seed in trained_seeds(results_dir, spec.name, pid) or [0]:
+                jobs.append((spec, pid, train_seed, load_controller(spec, pid, results_dir, train_seed)))
     if not jobs:
         raise UserError("nothing to evaluate; train a policy first: gnc-meta train EXPERIMENT")
-    for spec, pid, controller in jobs:
-        do_evaluate(spec, pid, episodes, seed, results_dir, controller)
+    for spec, pid, train_seed, controller in jobs:
+        do_evaluate(spec, pid, episodes, seed, results_dir, controller, train_seed)
 
 
 @app.command()
@@ -138,13 +141,45 @@ def evaluate(
 def table(
     experiment: List[str] = typer.Argument(..., help="Experiment(s) whose tables to print."),
     latex: bool = typer.Option(False, "--latex", help="Also write RESULTS_DIR/<experiment>/table.tex and print it."),
-    csv: bool = typer.Option(False, "--csv", help="Also write RESULTS_DIR/<experiment>/table.csv."),
+    csv: bool = typer.Option(False, "--csv", help="Also write RESULTS_DIR/<experiment>/table.csv "
+                             "(and table_seeds.csv with --seeds)."),
+    seeds: bool = typer.Option(False, "--seeds", help="Also show, for rows trained with several seeds, the mean "
+                               "and max over training seeds of each statistic (the table's row is seed 0)."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Print the paper's tables for an experiment (terminal |r| and |v|: mean, sigma, max) with
     our numbers beside the paper's."""
     for name in experiment:
-        print_tables(get_experiment(name), results_dir, latex, csv)
+        spec = get_experiment(name)
+        print_tables(spec, results_dir, latex, csv)
+        if seeds:
+            print_seed_spread(spec, results_dir, csv)
+
+
+def print_seed_spread(spec, results_dir: Path, csv: bool = False) -> None:
+    from gnc_meta import tables
+
+    spread = tables.seed_spread(spec, results_dir)
+    if spread.empty:
+        console.print(f"[dim]{spec.name}: no row has more than one evaluated training seed; train one with "
+                      f"gnc-meta run {spec.name} --policy mlp --seed 1[/]", highlight=False)
+        return
+    unit = spec.paper.velocity_unit if spec.paper else "m/s"
+    rich_table = RichTable(title=f"{spec.name}: spread across training seeds (same test episodes)\n"
+                                 "[dim]mean over seeds / max over seeds[/]")
+    for column in ("policy", "seeds", "|r_f| μ (m)", "|r_f| max (m)", f"|v_f| μ ({unit})", f"|v_f| max ({unit})"):
+        rich_table.add_column(column, justify="left" if column in ("policy", "seeds") else "right", no_wrap=True)
+    vel_decimals = 1 if unit == "cm/s" else 2
+    for _, row in spread.iterrows():
+        cells = []
+        for quantity, decimals in (("position", 1), ("velocity", vel_decimals)):
+            for stat in tables.SPREAD_STATS:
+                cells.append(f"{tables.fmt(row[f'{quantity}_{stat}_over_seeds_mean'], decimals)} / "
+                             f"{tables.fmt(row[f'{quantity}_{stat}_over_seeds_max'], decimals)}")
+        rich_table.add_row(row["label"], row["seeds"], *cells)
+    console.print(rich_table)
+    if csv:
+        console.print(f"wrote {tables.write_seed_spread(spec, spread, results_dir)}")
 
 
 def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False) -> None:
@@ -243,14 +278,16 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     return result
 
 
-def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controller=None):
-    from gnc_meta import evaluation
+def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controller=None, train_seed: int = 0):
+    """Test one trained seed of a row (`seed`: the test episodes; `train_seed`: which policy)."""
+    from gnc_meta import evaluation, layout
     from gnc_meta.guidance.loading import load_controller, policy_path
     from gnc_meta.io import to_jsonable
 
-    controller = controller or load_controller(spec, pid, results_dir)
+    controller = controller or load_controller(spec, pid, results_dir, train_seed)
     with _progress() as bar:
-        task = bar.add_task(f"{spec.name} {pid.name}", total=episodes)
+        name = pid.name + (f" (training seed {train_seed})" if train_seed else "")
+        task = bar.add_task(f"{spec.name} {name}", total=episodes)
         result = evaluation.evaluate(spec.sim, controller, episodes, seed,
                                      on_step=lambda k: bar.advance(task, k))
     config = {"experiment": spec.name, "policy": pid.name, "episodes": episodes, "seed": seed,
@@ -258,9 +295,10 @@ def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controll
     if pid.learned:
         import hashlib
 
-        path = policy_path(results_dir, spec.name, pid)
+        path = policy_path(results_dir, spec.name, pid, train_seed)
+        config["train_seed"] = train_seed
         config["policy_file"] = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
-    evaluation.save(result, results_dir / spec.name / pid.name, config)
+    evaluation.save(result, layout.seed_dir(results_dir, spec.name, pid.name, train_seed), config)
     s = result.summary
     console.print(
         f"  |r_f| {s['position_m']['mean']:.2f}/{s['position_m']['sigma']:.2f}/{s['position_m']['max']:.2f} m  "
@@ -270,7 +308,9 @@ def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controll
 
 
 TRAIN_EPISODES = typer.Option(None, "--episodes", help="Training budget in episodes (default: the paper's, 30,000).")
-SEED = typer.Option(0, "--seed", help="Seed of training (and of the test episodes).")
+SEED = typer.Option(0, "--seed", help="Training seed. Seed 0 is the table's row (RESULTS_DIR/<experiment>/<policy>/); "
+                    "seed N >= 1 goes to .../<policy>/seed<N>/. Every seed is tested on the same test episodes.")
+TEST_SEED = 0  # the test episodes of `run`: the same for every training seed
 STEPS = typer.Option(None, "--steps", help="The GRU (meta-RL) policy whose recurrent layer is unrolled T steps in training (implies --policy gru).")
 POLICY = typer.Option(None, "--policy", help="mlp (the paper's RL), gru (with --steps) or drdv.")
 RESUME = typer.Option(False, "--resume", help="Continue an interrupted training from its last checkpoint.")
@@ -287,7 +327,8 @@ def train_command(
     seed: int = SEED, resume: bool = RESUME, restart: bool = RESTART, threads: int = THREADS,
     results_dir: Path = RESULTS_DIR,
 ):
-    """Train one policy (no evaluation). Checkpoints go to RESULTS_DIR/<experiment>/<policy>/."""
+    """Train one policy (no evaluation). Checkpoints go to RESULTS_DIR/<experiment>/<policy>/
+    (training seed N >= 1: RESULTS_DIR/<experiment>/<policy>/seed<N>/)."""
     spec = get_experiment(experiment)
     pid = resolve_policy(policy, steps)
     if pid is None:
@@ -311,7 +352,7 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
     for row in rows:
         if row.learned:
             do_train(spec, row, episodes, seed, resume, restart, results_dir, threads)
-        do_evaluate(spec, row, eval_episodes, seed, results_dir)
+        do_evaluate(spec, row, eval_episodes, TEST_SEED, results_dir, train_seed=seed if row.learned else 0)
     built = tables.build(spec, results_dir)
     tables.write_csv(built, spec, results_dir)
     tables.write_latex(spec, built, results_dir)

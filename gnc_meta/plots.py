@@ -15,27 +15,39 @@ from gnc_meta import io  # noqa: E402
 
 
 def learning_curves(curve: pd.DataFrame, title: str) -> plt.Figure:
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    """Terminal statistics, reward and the PPO diagnostics of every update, so that a drift
+    (exploration noise that does not shrink, a servo pinned at its limit) shows as it happens."""
+    fig, axes = plt.subplots(3, 2, figsize=(11, 10), sharex=True)
     x = curve["episodes"]
+
+    def plot(ax, key, label, **kw):
+        if key in curve:  # curves written before a column existed lack it
+            ax.plot(x, curve[key], label=label, **kw)
+
     for ax, key, label in ((axes[0, 0], "r", "|r_f| (m)"), (axes[0, 1], "v", "|v_f| (m/s)")):
         ax.plot(x, curve[f"{key}_mean"], label="mean")
         ax.plot(x, curve[f"{key}_mean"] + curve[f"{key}_sigma"], label="mean + sigma", alpha=0.6)
         ax.plot(x, curve[f"{key}_max"], label="max", alpha=0.6)
         ax.set_yscale("log")
         ax.set_ylabel(label)
-        ax.legend()
+    plot(axes[1, 0], "return_mean", "mean episode reward")
+    axes[1, 0].set_ylabel("reward")
+    plot(axes[1, 1], "success_rate", "share earning the bonus")
+    plot(axes[1, 1], "policy_std", "policy std", alpha=0.7)
+    plot(axes[1, 1], "explained_variance", "value explained variance", alpha=0.7)
+    axes[1, 1].set_ylim(-0.05, 1.05)
+    plot(axes[2, 0], "kl", "KL")
+    plot(axes[2, 0], "clip", "clip", alpha=0.7)
+    plot(axes[2, 0], "lr_multiplier", "lr multiplier", alpha=0.7)
+    axes[2, 0].set_yscale("log")
+    plot(axes[2, 1], "value_loss", "value loss")
+    axes[2, 1].set_yscale("log")
+    for ax in axes.flat:
+        ax.legend(fontsize=8)
         ax.grid(True, which="both", alpha=0.3)
-    axes[1, 0].plot(x, curve["return_mean"])
-    axes[1, 0].set_ylabel("mean episode reward")
-    axes[1, 0].grid(True, alpha=0.3)
-    axes[1, 1].plot(x, curve["success_rate"], label="landing success")
-    axes[1, 1].plot(x, curve["clip"] * 2, label="clip x 2", alpha=0.6)
-    axes[1, 1].set_ylabel("rate")
-    axes[1, 1].legend()
-    axes[1, 1].grid(True, alpha=0.3)
-    for ax in axes[1]:
+    for ax in axes[2]:
         ax.set_xlabel("episode")
-    fig.suptitle(title + " (statistics over each update's 30 episodes)")
+    fig.suptitle(title + " (statistics over each update's episodes)")
     fig.tight_layout()
     return fig
 

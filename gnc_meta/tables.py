@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from gnc_meta import evaluation, io
+from gnc_meta import evaluation, io, layout
 from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import UnknownPolicy, parse_policy, sort_key
@@ -79,6 +79,38 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
         tables.append(Table(quantity, caption, "m" if quantity == "position" else unit, decimals,
                             pd.DataFrame(rows).set_index("policy")))
     return tables
+
+
+SPREAD_STATS = ("mean", "max")  # the statistics whose spread across training seeds is shown
+
+
+def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
+    """One row per learned policy with more than one evaluated training seed: for |r_f| (m)
+    and |v_f| (the table's unit), the mean and the max over seeds of each test statistic.
+    Columns: label, seeds, then <quantity>_<stat>_over_seeds_<mean|max>."""
+    unit = spec.paper.velocity_unit if spec.paper else "m/s"
+    rows = []
+    for name in evaluated_policies(results_dir, spec.name):
+        pid = parse_policy(name)
+        seeds = layout.seeds_with(results_dir, spec.name, name, evaluation.SUMMARY_FILE)
+        if not pid.learned or len(seeds) < 2:
+            continue
+        summaries = [evaluation.load_summary(layout.seed_dir(results_dir, spec.name, name, s)) for s in seeds]
+        label = (spec.paper.labels.get(name) if spec.paper else None) or pid.label
+        row = {"policy": name, "label": label, "seeds": ",".join(map(str, seeds))}
+        for quantity, key, scale in (("position", "position_m", 1.0), ("velocity", "velocity_mps", VELOCITY_SCALE[unit])):
+            for stat in SPREAD_STATS:
+                values = pd.Series([summary[key][stat] * scale for summary in summaries])
+                row[f"{quantity}_{stat}_over_seeds_mean"] = values.mean()
+                row[f"{quantity}_{stat}_over_seeds_max"] = values.max()
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("policy") if rows else pd.DataFrame()
+
+
+def write_seed_spread(spec: ExperimentSpec, spread: pd.DataFrame, results_dir: Path) -> Path:
+    path = results_dir / spec.name / "table_seeds.csv"
+    io.atomic_write(path, lambda p: spread.reset_index().to_csv(p, index=False, float_format="%.6g"))
+    return path
 
 
 def within_limits(table: Table) -> str:

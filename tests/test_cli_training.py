@@ -167,8 +167,9 @@ def test_unfinished_checkpoint_needs_resume(tmp_path):
 
 def test_checkpoint_of_another_configuration(tmp_path):
     assert_ok(invoke("train", "mars", "--policy", "mlp", "--episodes", 30, "--results-dir", tmp_path))
-    # A different seed is another run: refused, with the way out named.
-    assert_user_error(invoke("train", "mars", "--policy", "mlp", "--episodes", 30, "--seed", 1,
+    # Another budget in the same directory is another run: refused, with the way out named.
+    # (Another seed is not: it has a directory of its own.)
+    assert_user_error(invoke("train", "mars", "--policy", "mlp", "--episodes", 60,
                              "--results-dir", tmp_path), "another configuration", "--restart")
 
 
@@ -181,3 +182,31 @@ def test_ctrl_c_in_the_cli_exits_130(tmp_path, monkeypatch):
     assert result.exit_code == 130, (result.exit_code, result.output)
     assert "--resume" in result.output
     assert "Traceback" not in result.output
+
+
+# ----- training seeds ------------------------------------------------------------
+
+def test_training_seeds_have_their_own_directories_and_a_spread_table(tmp_path):
+    """Seed 0 is the row at <experiment>/<policy>/, seed N at .../seedN/; training seed 1 leaves
+    seed 0's files alone; evaluate tests every seed on the same episodes; table --seeds shows the
+    mean and max over seeds, and a row with a single seed gets a hint instead."""
+    results = tmp_path / "results"
+    name = MARS.name
+    assert_ok(invoke("run", name, "--policy", "mlp", "--episodes", 30, "--eval-episodes", 20, "--results-dir", results))
+    row = results / name / "mlp"
+    seed0_policy = (row / "policy.pt").read_bytes()
+    assert "no row has more than one" in assert_ok(invoke("table", name, "--seeds", "--results-dir", results)).output
+    assert_ok(invoke("run", name, "--policy", "mlp", "--seed", 1, "--episodes", 30, "--eval-episodes", 20,
+                     "--results-dir", results))
+    assert (row / "policy.pt").read_bytes() == seed0_policy
+    assert json.loads((row / "seed1" / "train_manifest.json").read_text())["seed"] == 1
+    s0, s1 = (json.loads((d / "summary.json").read_text()) for d in (row, row / "seed1"))
+    m0, m1 = (json.loads((d / "manifest.json").read_text()) for d in (row, row / "seed1"))
+    assert m0["seed"] == m1["seed"] == 0  # the same test episodes
+    assert m1["train_seed"] == 1 and s0 != s1
+    out = assert_ok(invoke("table", name, "--seeds", "--csv", "--results-dir", results)).output
+    assert "spread across training seeds" in out
+    spread = pd.read_csv(results / name / "table_seeds.csv")
+    assert spread["seeds"].tolist() == ["0,1"]
+    worst = max(s0["position_m"]["max"], s1["position_m"]["max"])
+    assert spread["position_max_over_seeds_max"].iloc[0] == pytest.approx(worst, rel=1e-5)

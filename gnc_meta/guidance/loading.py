@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from gnc_meta import layout
 from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.base import Controller
@@ -18,8 +19,15 @@ class PolicyNotAvailable(UserError, LookupError):
     pass
 
 
-def policy_path(results_dir: Path, experiment: str, policy: PolicyId) -> Path:
-    return results_dir / experiment / policy.name / POLICY_FILE
+def policy_path(results_dir: Path, experiment: str, policy: PolicyId, seed: int = 0) -> Path:
+    return layout.seed_dir(results_dir, experiment, policy.name, seed) / POLICY_FILE
+
+
+def trained_seeds(results_dir: Path, experiment: str, policy: PolicyId) -> list[int]:
+    """Training seeds of a learned row with a policy file (DR/DV: [0], it is not trained)."""
+    if not policy.learned:
+        return [0]
+    return layout.seeds_with(results_dir, experiment, policy.name, POLICY_FILE)
 
 
 def available_policies(spec: ExperimentSpec, results_dir: Path) -> list[str]:
@@ -36,19 +44,19 @@ def available_policies(spec: ExperimentSpec, results_dir: Path) -> list[str]:
     return sorted(set(names), key=sort_key)
 
 
-def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path) -> Controller:
+def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, seed: int = 0) -> Controller:
     if policy.kind == "drdv":
         if spec.drdv is None:
             raise PolicyNotAvailable(f"DR/DV is not a baseline of {spec.name} (the paper compares none there)")
         from gnc_meta.guidance.tuning import tuned_config
 
         return DrdvController(tuned_config(spec, results_dir))
-    path = policy_path(results_dir, spec.name, policy)
+    path = policy_path(results_dir, spec.name, policy, seed)
     if not path.exists():
         raise PolicyNotAvailable(
             f"no trained {policy.name} policy for {spec.name} at {path}; "
             f"run: gnc-meta train {spec.name} --policy {policy.kind}"
-            + (f" --steps {policy.steps}" if policy.steps else ""))
+            + (f" --steps {policy.steps}" if policy.steps else "") + (f" --seed {seed}" if seed else ""))
     from gnc_meta.guidance.networks import load_policy  # torch-heavy; only when needed
 
     return load_policy(path)

@@ -18,7 +18,7 @@ from typing import Callable
 import pandas as pd
 import torch
 
-from gnc_meta import io
+from gnc_meta import io, layout
 from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import PolicyId
@@ -89,7 +89,7 @@ def _same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
 def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, results_dir: Path,
           resume: bool = False, restart: bool = False,
           on_update: Callable[[dict], None] | None = None) -> TrainResult:
-    out_dir = io.ensure_dir(results_dir / spec.name / policy.name)
+    out_dir = io.ensure_dir(layout.seed_dir(results_dir, spec.name, policy.name, seed))
     ckpt_path = out_dir / CHECKPOINT_FILE
     identity = _identity(spec, policy, cfg, seed)
     make_sim = lander_factory(spec.training_sim)
