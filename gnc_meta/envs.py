@@ -37,14 +37,14 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from gnc_meta import experiments
+from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim, Observation, Rows, StepOutput
 from gnc_meta.sim.spec import LanderSpec
 
-# initial_state keys -> shape of one episode's value ((): scalar)
+# initial_state keys -> shape of one episode's value ((): scalar): the per-episode draws
+# of gnc_meta.sim.state (omega and asteroid_mass_kg with asteroid dynamics only).
 INITIAL_STATE_KEYS: dict[str, tuple[int, ...]] = {
-    "r": (3,), "v": (3,), "m": (),
-    "env_accel": (3,), "thrust_scale": (3,), "bias_r": (3,), "bias_v": (3,),
-}
+    key: f.metadata["shape"] for key, f in sim_state.ALL_DRAWS.items()}
 RESET_OPTION_KEYS = ("initial_state",)
 TERMINAL_KEYS = ("r_f", "v_f", "r_f_norm_m", "v_f_norm_mps", "fuel_kg", "glideslope_deg",
                  "time_s", "success", "outcome")
@@ -82,24 +82,30 @@ def _check_options(options: dict[str, Any] | None) -> dict[str, Any] | None:
         raise ValueError(f"options['initial_state'] must be a dict, got {type(state).__name__}")
     unknown = sorted(set(state) - set(INITIAL_STATE_KEYS))
     if unknown:
+        meaning = "; ".join(f"{key}: {f.metadata['doc']} [{f.metadata['unit']}]"
+                            for key, f in sim_state.ALL_DRAWS.items())
         raise ValueError(f"unknown initial_state key(s) {unknown}; valid keys: {list(INITIAL_STATE_KEYS)} "
-                         "(r, v: m and m/s; m: kg; env_accel: a_env + gravity, m/s^2; "
-                         "thrust_scale: per-axis thrust multiplier; bias_r, bias_v: estimate bias p)")
+                         f"({meaning})")
     return state
 
 
 def apply_initial_state(rows: Rows, state: dict[str, Any], spec: LanderSpec) -> None:
-    """Overwrite freshly sampled `rows` (N rows) with the values in `state`, in place.
+    """Overwrite the draws of freshly sampled `rows` (N rows) with the values in `state`,
+    in place, and restart their state from the draws.
 
     Each value is one episode's value (shape (3,) or scalar), used for every
-    row, or one value per row (shape (N, 3) or (N,)). Derived fields follow:
-    m sets mass0; v sets v0 = |v| (unless spec.shaping.v0_mps fixes it); r sets
-    range_min = |r|. Keys not given keep their random draw, so a partial
+    row, or one value per row (shape (N, 3) or (N,)). What follows from the
+    draws follows (the state from r, v, m; the shaping speed |v| unless
+    spec.shaping.v0_mps fixes it). Keys not given keep their random draw, so a partial
     override leaves the other draws exactly as an un-overridden reset with the
     same seed would have them."""
     n = len(rows)
+    fields = {f.metadata["key"]: f for f in sim_state.draws(spec)}
     values = {}
     for key, value in state.items():
+        if key not in fields:
+            raise ValueError(f"initial_state[{key!r}] is not drawn in this experiment "
+                             f"(only with asteroid dynamics); its keys: {list(fields)}")
         shape = INITIAL_STATE_KEYS[key]
         try:
             arr = torch.as_tensor(np.asarray(value, dtype=np.float64))
@@ -112,31 +118,26 @@ def apply_initial_state(rows: Rows, state: dict[str, Any], spec: LanderSpec) -> 
             raise ValueError(f"initial_state[{key!r}] must have shape {want}, got {tuple(arr.shape)}")
         if not bool(torch.isfinite(arr).all()):
             raise ValueError(f"initial_state[{key!r}] must be finite, got {value!r}")
-        values[key] = arr.to(rows.r.dtype).clone()
+        values[key] = arr.to(dtype=rows.state.r.dtype, device=rows.state.r.device).clone()
     if "m" in values and bool((values["m"] <= 0).any()):
         raise ValueError(f"initial_state['m'] must be positive, got {state['m']!r}")
     for key, arr in values.items():
-        setattr(rows, key, arr)
-    if "m" in values:
-        rows.mass0 = values["m"].clone()
-    if "v" in values and spec.shaping.v0_mps is None:
-        rows.v0 = values["v"].norm(dim=-1)
-    if "r" in values:
-        rows.range_min = values["r"].norm(dim=-1)
-    rows.t = torch.zeros_like(rows.t)
+        setattr(rows.params, fields[key].name, arr)
+    sim_state.derive(rows.params, spec)
+    rows.state = sim_state.LanderState.initial(rows.params)
 
 
 def _terminal_info(sim: LanderSim, out: StepOutput, mask: torch.Tensor) -> dict[str, Any]:
     """Terminal statistics of the rows in `mask`, batched (numpy, first axis = rows)."""
     stats = sim.terminal_stats(mask)
-    r, v = stats["r"], stats["v"]
+    r, v = stats.r, stats.v
     return {
         "r_f": r.numpy().copy(), "v_f": v.numpy().copy(),
         "r_f_norm_m": r.norm(dim=-1).numpy().copy(),
         "v_f_norm_mps": v.norm(dim=-1).numpy().copy(),
-        "fuel_kg": stats["fuel_kg"].numpy().copy(),
-        "glideslope_deg": stats["glideslope_deg"].numpy().copy(),
-        "time_s": stats["time_s"].numpy().copy(),
+        "fuel_kg": stats.fuel_kg.numpy().copy(),
+        "glideslope_deg": stats.glideslope_deg.numpy().copy(),
+        "time_s": stats.time_s.numpy().copy(),
         "success": out.success[mask].numpy().copy(),
         "outcome": np.array([OUTCOME_NAMES[int(o)] for o in out.outcome[mask]], dtype=object),
     }
@@ -151,10 +152,13 @@ class LanderEnv(gymnasium.Env):
 
     `reset(seed, options={"initial_state": {...}})` replays a chosen initial
     condition; keys r (3), v (3), m (scalar), env_accel (3; a_env + gravity),
-    thrust_scale (3), bias_r (3), bias_v (3); missing keys are drawn at random.
+    thrust_scale (3), bias_r (3), bias_v (3), and with asteroid dynamics omega (3)
+    and asteroid_mass_kg (scalar) (`INITIAL_STATE_KEYS`, from gnc_meta.sim.state);
+    missing keys are drawn at random.
 
     The full `Observation` (navigation estimate and initial mass that DR/DV
-    needs) is `env.unwrapped.sim.observe()`; the true state is `env.unwrapped.sim.rows`.
+    needs) is `env.unwrapped.sim.observe()`; the true state is `env.unwrapped.sim.rows.state`
+    and the episode's draws `env.unwrapped.sim.rows.params`.
     """
 
     metadata = {"render_modes": []}

@@ -20,7 +20,9 @@ import torch
 
 from gnc_meta import io
 from gnc_meta.guidance.base import Controller
+from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim
+from gnc_meta.sim.reward import TERM_NAMES
 from gnc_meta.sim.spec import LanderSpec
 
 EPISODES_FILE = "episodes.csv.gz"
@@ -37,24 +39,21 @@ class Evaluation:
 
 
 def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: int,
-                 on_step: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, int]:
+                 on_step: Callable[[int], None] | None = None,
+                 log_terms: bool = False) -> tuple[pd.DataFrame, int]:
     """Run `episodes` test episodes as one batch; returns (per-episode table, env steps).
+    The table's draw columns are the spec's `gnc_meta.sim.state.draws`; `log_terms` adds
+    each reward term's sum over the episode (reward_tracking, ...; not in saved results).
 
     `on_step(finished)` is called after every navigation step with the number of
     episodes that finished in it (for a progress bar)."""
     generator = torch.Generator().manual_seed(seed)
     sim = LanderSim(spec, episodes, generator)
-    start = sim.rows  # snapshots below: `step` rebinds the fields of sim.rows
-    mass0 = start.mass0.clone()
-    cols = {
-        "r0": start.r.clone(), "v0": start.v.clone(),
-        "env_accel": start.env_accel.clone(), "thrust_scale": start.thrust_scale.clone(),
-        "bias_r": start.bias_r.clone(), "bias_v": start.bias_v.clone(),
-        "r_f": torch.full((episodes, 3), float("nan"), dtype=torch.float64),
-        "v_f": torch.full((episodes, 3), float("nan"), dtype=torch.float64),
-    }
+    start = sim.rows.params  # the draws (gnc_meta.sim.state): never changed by `step`
+    final = {key: torch.full((episodes, 3), float("nan"), dtype=torch.float64) for key in ("r_f", "v_f")}
     scalars = {k: torch.full((episodes,), float("nan"), dtype=torch.float64)
                for k in ("fuel_kg", "glideslope_deg", "time_s")}
+    terms = {name: torch.zeros(episodes, dtype=torch.float64) for name in TERM_NAMES} if log_terms else {}
     outcome = torch.zeros(episodes, dtype=torch.int64)
     success = torch.zeros(episodes, dtype=torch.bool)
     steps = 0
@@ -64,29 +63,39 @@ def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: 
             action, state = controller.act(sim.observe(), state)
             out = sim.step(action)
             steps += len(sim)
+            for name, value in out.terms.as_tensors().items() if log_terms else ():
+                terms[name][sim.rows.episode] += value
             done = out.done
             if bool(done.any()):
                 stats = sim.terminal_stats(done)
-                ids = stats["episode"]
-                cols["r_f"][ids], cols["v_f"][ids] = stats["r"], stats["v"]
+                ids = stats.episode
+                final["r_f"][ids], final["v_f"][ids] = stats.r, stats.v
                 for key in scalars:
-                    scalars[key][ids] = stats[key]
+                    scalars[key][ids] = getattr(stats, key)
                 outcome[ids] = out.outcome[done]
                 success[ids] = out.success[done]
                 sim.remove(done)
                 state = controller.keep(state, ~done)
             if on_step is not None:
                 on_step(int(done.sum()))
+    # Columns: per-axis draws, terminal r and v, their norms, scalar draws, terminal scalars.
+    draws = sim_state.draws(spec)
     table = {"episode": np.arange(episodes)}
-    for key, value in cols.items():
+    per_axis = [(sim_state.columns(f), getattr(start, f.name)) for f in draws if f.metadata["shape"]]
+    per_axis += [([f"{key}_{axis}" for axis in "xyz"], value) for key, value in final.items()]
+    for names, value in per_axis:
         arr = value.numpy()
-        for i, axis in enumerate("xyz"):
-            table[f"{key}_{axis}"] = arr[:, i]
-    table["r_f_norm_m"] = cols["r_f"].norm(dim=-1).numpy()
-    table["v_f_norm_mps"] = cols["v_f"].norm(dim=-1).numpy()
-    table["mass0_kg"] = mass0.numpy()
+        for i, name in enumerate(names):
+            table[name] = arr[:, i]
+    table["r_f_norm_m"] = final["r_f"].norm(dim=-1).numpy()
+    table["v_f_norm_mps"] = final["v_f"].norm(dim=-1).numpy()
+    for f in draws:
+        if not f.metadata["shape"]:
+            table[sim_state.columns(f)[0]] = getattr(start, f.name).numpy()
     for key, value in scalars.items():
         table[key] = value.numpy()
+    for name, value in terms.items():
+        table[f"reward_{name}"] = value.numpy()
     table["outcome"] = [OUTCOME_NAMES[int(o)] for o in outcome]
     table["success"] = success.numpy()
     return pd.DataFrame(table), steps
@@ -158,8 +167,8 @@ def trajectories(spec: LanderSpec, controller: Controller, episodes: int, seed: 
     frames = []
 
     def record(thrust):
-        rows = sim.rows
-        data = {"episode": rows.episode.numpy(), "t_s": rows.t.numpy(), "mass_kg": rows.m.numpy()}
+        rows = sim.rows.state
+        data = {"episode": sim.rows.episode.numpy(), "t_s": rows.t.numpy(), "mass_kg": rows.m.numpy()}
         for i, axis in enumerate("xyz"):
             data[f"r_{axis}"] = rows.r[:, i].numpy()
             data[f"v_{axis}"] = rows.v[:, i].numpy()

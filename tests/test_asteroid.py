@@ -143,36 +143,37 @@ def test_simulator_integrates_with_r_a_equal_r_plus_target(experiment):
     action = torch.rand(16, 3, generator=torch.Generator().manual_seed(4), dtype=D) * 2 - 1
     thrust = sim.thrust(action)
     mdot = physics.mass_flow(thrust, spec.vehicle.isp_s, spec.vehicle.g_ref_mps2)
-    got = sim._integrate(rows.r, rows.v, rows.m, thrust, mdot)
+    got = sim._integrate(rows.state.r, rows.state.v, rows.state.m, thrust, mdot)
 
     origin = torch.zeros(3, dtype=D)
 
     def accel_fn(ri, vi):  # the asteroid-centred position computed here, not by the simulator
-        return physics.asteroid_accel(ri + TARGET, vi, origin, rows.gm, rows.omega, rows.env_accel)
+        gm = G * rows.params.asteroid_mass_kg
+        return physics.asteroid_accel(ri + TARGET, vi, origin, gm, rows.params.omega, rows.params.env_accel)
 
-    want = physics.rk4_step(rows.r, rows.v, rows.m, thrust, mdot, accel_fn, spec.integration.dt_s,
+    want = physics.rk4_step(rows.state.r, rows.state.v, rows.state.m, thrust, mdot, accel_fn, spec.integration.dt_s,
                             spec.vehicle.dry_mass_kg)
     for g, w in zip(got, want):
         torch.testing.assert_close(g, w, rtol=1e-12, atol=1e-12)
 
     # And one navigation step is three RK4 steps of 2 s with the thrust held.
-    r, v, m = rows.r.clone(), rows.v.clone(), rows.m.clone()
+    r, v, m = rows.state.r.clone(), rows.state.v.clone(), rows.state.m.clone()
     out = sim.step(action)
     for _ in range(3):
         r, v, m = physics.rk4_step(r, v, m, thrust, mdot, accel_fn, 2.0, spec.vehicle.dry_mass_kg)
-    torch.testing.assert_close(sim.rows.r, r, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(sim.rows.v, v, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(sim.rows.t, torch.full((16,), 6.0, dtype=D))
+    torch.testing.assert_close(sim.rows.state.r, r, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(sim.rows.state.v, v, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(sim.rows.state.t, torch.full((16,), 6.0, dtype=D))
     torch.testing.assert_close(out.thrust, thrust)
 
 
 def test_free_drift_under_gravity_falls_towards_the_centre():
     """No thrust, ideal asteroid: the lander accelerates along -r_a."""
     sim = LanderSim(ASTEROID.sim, 8, torch.Generator().manual_seed(1))
-    r_a0 = sim.rows.r + TARGET
-    v0 = sim.rows.v.clone()
+    r_a0 = sim.rows.state.r + TARGET
+    v0 = sim.rows.state.v.clone()
     sim.step(torch.zeros(8, 3, dtype=D))
-    dv = sim.rows.v - v0
+    dv = sim.rows.state.v - v0
     cos = (dv * -r_a0).sum(-1) / (dv.norm(dim=-1) * r_a0.norm(dim=-1))
     assert bool((cos > 0.999).all()), cos
 
@@ -241,9 +242,8 @@ def test_initial_speed_heading_and_mass(ics):
 
 def test_exp5_per_episode_parameters():
     rows = LanderSim(EXP5.sim, 5000, torch.Generator().manual_seed(2)).rows
-    omega, gm, srp = rows.omega.numpy(), rows.gm.numpy(), rows.env_accel.numpy()
+    omega, mass, srp = rows.params.omega.numpy(), rows.params.asteroid_mass_kg.numpy(), rows.params.env_accel.numpy()
     assert np.abs(omega).max() <= 1e-3 and np.abs(omega).max() > 0.99e-3
-    mass = gm / G
     assert mass.min() >= 2e10 * (1 - 1e-12) and mass.max() <= 2e11 * (1 + 1e-12)
     assert mass.min() < 2.2e10 and mass.max() > 1.95e11
     assert np.abs(srp).max() <= 1e-6 and np.abs(srp).max() > 0.99e-6
@@ -254,9 +254,9 @@ def test_exp5_per_episode_parameters():
 
 def test_asteroid_ideal_has_no_rotation_or_srp():
     rows = LanderSim(ASTEROID.sim, 500, torch.Generator().manual_seed(2)).rows
-    assert bool((rows.omega == 0).all())
-    assert bool((rows.env_accel == 0).all())
-    mass = rows.gm.numpy() / G
+    assert bool((rows.params.omega == 0).all())
+    assert bool((rows.params.env_accel == 0).all())
+    mass = rows.params.asteroid_mass_kg.numpy()
     assert mass.min() >= 2e10 * (1 - 1e-12) and mass.max() <= 2e11 * (1 + 1e-12)
 
 
@@ -272,7 +272,7 @@ def test_observation_dimension(name, dim):
 def test_asteroid_observation_is_velocity_error_and_t_go():
     """[v - v_targ, t_go] with v_targ = -v0 r/|r| (1 - exp(-t_go / tau1)), t_go = |r| / |v|."""
     sim = LanderSim(EXP5.sim, 5, torch.Generator().manual_seed(0))
-    r, v = sim.rows.r, sim.rows.v
+    r, v = sim.rows.state.r, sim.rows.state.v
     t_go = r.norm(dim=-1) / v.norm(dim=-1)
     v_targ = -0.5 * r / r.norm(dim=-1, keepdim=True) * (1 - torch.exp(-t_go / 250.0)).unsqueeze(-1)
     expected = torch.cat([v - v_targ, t_go.unsqueeze(-1)], -1)

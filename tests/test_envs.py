@@ -73,8 +73,9 @@ def test_same_seed_same_observation():
     obs_a, _ = a.reset(seed=7)
     obs_b, _ = b.reset(seed=7)
     np.testing.assert_array_equal(obs_a, obs_b)
-    for name in ("r", "v", "m", "env_accel", "thrust_scale", "bias_r", "bias_v"):
-        assert torch.equal(getattr(a.sim.rows, name), getattr(b.sim.rows, name))
+    for part in ("state", "params"):
+        for name, value in vars(getattr(a.sim.rows, part)).items():
+            assert torch.equal(value, getattr(getattr(b.sim.rows, part), name))
     # unseeded resets continue the seeded stream, identically
     np.testing.assert_array_equal(a.reset()[0], b.reset()[0])
     assert not np.array_equal(a.reset(seed=8)[0], obs_a)
@@ -86,10 +87,10 @@ def test_initial_state_replays_r_v_m():
     obs, _ = env.reset(seed=3, options={"initial_state": {"r": r, "v": v, "m": m}})
     rows = env.sim.rows
     r_t, v_t = torch.tensor([r], dtype=torch.float64), torch.tensor([v], dtype=torch.float64)
-    assert torch.equal(rows.r, r_t) and torch.equal(rows.v, v_t)
-    assert float(rows.m) == m and float(rows.mass0) == m and float(rows.t) == 0.0
-    assert float(rows.v0) == pytest.approx(float(v_t.norm()), rel=1e-15)
-    assert float(rows.range_min) == pytest.approx(float(r_t.norm()), rel=1e-15)
+    assert torch.equal(rows.state.r, r_t) and torch.equal(rows.state.v, v_t)
+    assert float(rows.state.m) == m and float(rows.params.mass0) == m and float(rows.state.t) == 0.0
+    assert float(rows.params.shaping_speed) == pytest.approx(float(v_t.norm()), rel=1e-15)
+    assert float(rows.state.range_min) == pytest.approx(float(r_t.norm()), rel=1e-15)
     # mars has no estimate bias: the observation is computed from exactly r, v
     v_targ, t_go = target_velocity(r_t, v_t, v_t.norm(dim=-1), env.lander_spec.shaping)
     expected = torch.cat([v_t - v_targ, r_t[:, 2:3], t_go[:, None]], dim=-1)[0].float().numpy()
@@ -98,7 +99,7 @@ def test_initial_state_replays_r_v_m():
     # keys not given keep the draw of an un-overridden reset with the same seed
     plain = make_env("mars")
     plain.reset(seed=3)
-    assert torch.equal(rows.env_accel, plain.sim.rows.env_accel)
+    assert torch.equal(rows.params.env_accel, plain.sim.rows.params.env_accel)
 
 
 def test_full_initial_state_gives_identical_trajectories():
@@ -117,7 +118,7 @@ def test_full_initial_state_gives_identical_trajectories():
         assert out_a[4].keys() == out_b[4].keys()
         if out_a[2] or out_a[3]:
             break
-    assert torch.equal(a.sim.rows.r, b.sim.rows.r) and torch.equal(a.sim.rows.m, b.sim.rows.m)
+    assert torch.equal(a.sim.rows.state.r, b.sim.rows.state.r) and torch.equal(a.sim.rows.state.m, b.sim.rows.state.m)
 
 
 def test_bad_reset_options():
@@ -144,7 +145,7 @@ def test_drdv_lands_nominal_mars():
     assert info["r_f"].shape == (3,) and info["v_f"].shape == (3,)
     assert info["r_f_norm_m"] == pytest.approx(float(np.linalg.norm(info["r_f"])))
     assert info["outcome"] == "landed" and isinstance(info["success"], bool)
-    assert info["time_s"] == pytest.approx(float(env.unwrapped.sim.rows.t))
+    assert info["time_s"] == pytest.approx(float(env.unwrapped.sim.rows.state.t))
     assert info["fuel_kg"] > 0
     with pytest.raises(RuntimeError):  # the episode is over
         env.step(np.zeros(3, dtype=np.float32))
@@ -198,7 +199,7 @@ def test_vector_env_autoreset():
                 assert infos["final_obs"][i].shape == (5,)
                 assert final["time_s"][i] > 0.0
             # the finished rows now hold fresh episodes, whose first observation was returned
-            assert (env.sim.rows.t[torch.from_numpy(done)] == 0).all()
+            assert (env.sim.rows.state.t[torch.from_numpy(done)] == 0).all()
             np.testing.assert_array_equal(obs[done], env.sim.observe().vector[torch.from_numpy(done)].float().numpy())
             assert (obs[done, 3] > 2000.0).all()  # initial altitude: 2300 to 2400 m
             finished += int(done.sum())
@@ -207,4 +208,4 @@ def test_vector_env_autoreset():
             assert not done.any()
     assert finished > n  # every row restarted at least once on average
     assert landed > 0
-    assert (env.sim.rows.t <= env.lander_spec.termination.time_limit_s).all()
+    assert (env.sim.rows.state.t <= env.lander_spec.termination.time_limit_s).all()

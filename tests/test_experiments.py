@@ -49,9 +49,9 @@ def test_smoke(name, which):
         for stream in (out.reward_shaping, out.reward_terminal, out.thrust):
             assert bool(torch.isfinite(stream).all())
         rows = sim.rows
-        for state in (rows.r, rows.v, rows.m, rows.t):
+        for state in (rows.state.r, rows.state.v, rows.state.m, rows.state.t):
             assert not bool(torch.isnan(state).any())
-        assert bool((rows.m > 0).all())
+        assert bool((rows.state.m > 0).all())
         if bool(out.done.all()):
             break
 
@@ -65,7 +65,7 @@ def test_smoke_zero_action(name):
         out = sim.step(torch.zeros(8, 3, dtype=torch.float64))
         assert bool(torch.isfinite(sim.observe().vector).all())
         assert bool(torch.isfinite(out.reward_shaping).all())
-        assert not bool(torch.isnan(sim.rows.r).any() or torch.isnan(sim.rows.v).any())
+        assert not bool(torch.isnan(sim.rows.state.r).any() or torch.isnan(sim.rows.state.v).any())
 
 
 def test_unknown_experiment_lists_every_name():
@@ -113,7 +113,7 @@ def test_mars_nominal_constants(name):
         assert sim.integration.substeps == 4
         assert sim.disturbance_mps2.low == (-0.2,) * 3 and sim.disturbance_mps2.high == (0.2,) * 3
         assert sim.initial.mass_kg.low == (1800.0,) and sim.initial.mass_kg.high == (2200.0,)
-        assert sim.observe_altitude and sim.pulsed is None and sim.asteroid is None
+        assert sim.observation.altitude and sim.pulsed is None and sim.asteroid is None
         assert sim.reward.r_lim_m == 5.0 and sim.reward.v_lim_mps == 2.0
         assert sim.shaping.tau1_s == 20.0 and sim.shaping.tau2_s == 100.0
         if name != "exp1":
@@ -184,7 +184,7 @@ def test_asteroid_constants(name):
     assert ic.distance_m == (900.0, 1100.0) and ic.polar_deg == (0.0, 45.0)
     assert ic.azimuth_deg == (-180.0, 180.0) and ic.heading_error_deg == (-45.0, 45.0)
     assert ic.speed_mps == (0.05, 0.10) and ic.mass_kg == (450.0, 500.0)
-    assert not sim.observe_altitude
+    assert not sim.observation.altitude
     assert spec.drdv is not None and spec.drdv.thrust_max_n == 2.0 and not spec.drdv.gravity_in_command
     assert spec.paper.velocity_unit == "cm/s"
 

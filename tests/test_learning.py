@@ -16,7 +16,7 @@ from gnc_meta.guidance.networks import ObsScaler, PolicyNet, load_policy
 from gnc_meta.learning import ppo
 from gnc_meta.learning.ppo import PPO, ClipServo, TrainConfig, chunk, chunk_start, collect, discounted_returns
 from gnc_meta.learning.train import CheckpointError, config_for, train
-from gnc_meta.sim.lander import LANDED, RUNNING, StepOutput
+from gnc_meta.sim.lander import LANDED, RUNNING, StepOutput, TerminalStats
 
 
 def test_gru_over_padded_chunks_equals_stepping_one_step_at_a_time():
@@ -130,7 +130,9 @@ class CueRecall:
 
     def terminal_stats(self, mask):
         k = int(mask.sum())
-        return {"r": torch.zeros(k, 3, dtype=torch.float64), "v": torch.zeros(k, 3, dtype=torch.float64)}
+        zeros = torch.zeros(k, dtype=torch.float64)
+        return TerminalStats(torch.zeros(k, dtype=torch.long), torch.zeros(k, 3, dtype=torch.float64),
+                             torch.zeros(k, 3, dtype=torch.float64), zeros, zeros, zeros)
 
 
 def _train_cue(recurrent: bool, updates: int = 60) -> float:
@@ -220,12 +222,12 @@ def test_resume_after_a_crash_gives_the_same_weights(tmp_path, policy):
     with pytest.raises(CheckpointError, match="--resume"):
         train(spec, pid, cfg, seed=3, results_dir=crashed)
     train(spec, pid, cfg, seed=3, results_dir=crashed, resume=True)
-    a = _weights(full / "mars" / policy / "policy.pt")
-    b = _weights(crashed / "mars" / policy / "policy.pt")
+    a = _weights(full / "mars" / policy / "seed3" / "policy.pt")
+    b = _weights(crashed / "mars" / policy / "seed3" / "policy.pt")
     for key in a:
         assert torch.equal(a[key], b[key]), key
-    curve_a = pd.read_csv(full / "mars" / policy / "learning_curve.csv")
-    curve_b = pd.read_csv(crashed / "mars" / policy / "learning_curve.csv")
+    curve_a = pd.read_csv(full / "mars" / policy / "seed3" / "learning_curve.csv")
+    curve_b = pd.read_csv(crashed / "mars" / policy / "seed3" / "learning_curve.csv")
     assert len(curve_a) == len(curve_b) == cfg.updates
     assert curve_a["return_mean"].tolist() == curve_b["return_mean"].tolist()
 
@@ -242,7 +244,7 @@ def test_finished_checkpoint_is_reused_and_corrupt_one_is_reported(tmp_path):
     ckpt = tmp_path / "mars" / "mlp" / "checkpoint.pt"
     ckpt.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="cannot read checkpoint"):
-        train(spec, pid, cfg, seed=1, results_dir=tmp_path)
+        train(spec, pid, cfg, seed=0, results_dir=tmp_path)
     (tmp_path / "mars" / "mlp" / "policy.pt").write_bytes(b"garbage")
     from gnc_meta.errors import UserError
 

@@ -152,7 +152,7 @@ def test_mass_floor_in_simulator():
     spec = replace(LanderSpec(), vehicle=VehicleSpec(isp_s=1.0))  # absurdly high mass flow
     sim = one_row_sim(spec, r=(0, 0, 2000), v=(0, 0, -10), m=DRY + 5.0)
     sim.step(t64([[0.0, 0.0, 1.0]]))
-    assert float(sim.rows.m[0]) == DRY
+    assert float(sim.rows.state.m[0]) == DRY
 
 
 # ------------------------------------------------------------------ thrust
@@ -226,7 +226,7 @@ def failure_spec(p, lateral=2.5, vertical=1.5):
 def test_engine_failure_always():
     n = 4000
     sim = LanderSim(failure_spec(1.0), n, gen(11))
-    s = sim.rows.thrust_scale.numpy()
+    s = sim.rows.params.thrust_scale.numpy()
     assert s.shape == (n, 3)
     np.testing.assert_allclose(s[:, 2], 1 / 1.5, rtol=0, atol=1e-15)
     x_failed = np.isclose(s[:, 0], 1 / 2.5, rtol=0, atol=1e-15) & (s[:, 1] == 1.0)
@@ -238,12 +238,12 @@ def test_engine_failure_always():
 
 def test_engine_failure_never():
     sim = LanderSim(failure_spec(0.0), 2000, gen(12))
-    np.testing.assert_array_equal(sim.rows.thrust_scale.numpy(), np.ones((2000, 3)))
+    np.testing.assert_array_equal(sim.rows.params.thrust_scale.numpy(), np.ones((2000, 3)))
 
 
 def test_engine_failure_half():
     n = 10000
-    s = LanderSim(failure_spec(0.5), n, gen(13)).rows.thrust_scale.numpy()
+    s = LanderSim(failure_spec(0.5), n, gen(13)).rows.params.thrust_scale.numpy()
     failed = s[:, 2] != 1.0
     healthy = (s == 1.0).all(axis=1)
     assert bool((failed ^ healthy).all())
@@ -282,15 +282,17 @@ def test_simulator_applies_failure_scale():
     sim = LanderSim(failure_spec(1.0), 50, gen(5))
     a = t64([[0.2, 0.3, 0.6]]).expand(50, 3)
     T = sim.thrust(a).numpy()
-    expected = np.array([4800.0, 7200.0, 14400.0]) * sim.rows.thrust_scale.numpy()
+    expected = np.array([4800.0, 7200.0, 14400.0]) * sim.rows.params.thrust_scale.numpy()
     np.testing.assert_allclose(T, expected, rtol=1e-13)
 
 
 # -------------------------------------------------------------- estimate bias
 def set_rows(sim, **fields):
+    """Set state fields (r, v, m, t, range_min) or episode parameters by name."""
     for name, value in fields.items():
-        current = getattr(sim.rows, name)
-        setattr(sim.rows, name, torch.as_tensor(value, dtype=current.dtype).reshape(current.shape).clone())
+        part = sim.rows.state if hasattr(sim.rows.state, name) else sim.rows.params
+        current = getattr(part, name)
+        setattr(part, name, torch.as_tensor(value, dtype=current.dtype).reshape(current.shape).clone())
 
 
 def one_row_sim(spec=None, *, r, v, m=2000.0, v0=None, env_accel=G_MARS, **extra):
@@ -299,7 +301,7 @@ def one_row_sim(spec=None, *, r, v, m=2000.0, v0=None, env_accel=G_MARS, **extra
     sim = LanderSim(spec, 1, gen(0))
     r, v = t64([r]), t64([v])
     set_rows(sim, r=r, v=v, m=t64([m]), mass0=t64([m]), t=t64([0.0]),
-             v0=t64([float(v.norm()) if v0 is None else v0]), range_min=r.norm(dim=-1),
+             shaping_speed=t64([float(v.norm()) if v0 is None else v0]), range_min=r.norm(dim=-1),
              env_accel=t64([env_accel]), thrust_scale=torch.ones(1, 3, dtype=F64),
              bias_r=torch.zeros(1, 3, dtype=F64), bias_v=torch.zeros(1, 3, dtype=F64))
     for name, value in extra.items():
@@ -318,10 +320,10 @@ def exp4_spec(mode="per_axis"):
 def test_estimate_bias_per_axis():
     sim = LanderSim(exp4_spec(), 500, gen(21))
     rows = sim.rows
-    br, bv = rows.bias_r.numpy(), rows.bias_v.numpy()
+    br, bv = rows.params.bias_r.numpy(), rows.params.bias_v.numpy()
     assert (np.abs(br) <= 0.1).all() and (np.abs(bv) <= 0.1).all()
     assert np.std(br[:, 0] - br[:, 1]) > 0.01, "per-axis biases must differ between axes"
-    r, v = rows.r.numpy(), rows.v.numpy()
+    r, v = rows.state.r.numpy(), rows.state.v.numpy()
     r_est, v_est = sim.estimate()
     np.testing.assert_allclose(r_est.numpy(), r + br * np.abs(r), rtol=1e-15)
     np.testing.assert_allclose(v_est.numpy(), v + bv * np.abs(v), rtol=1e-15)
@@ -339,13 +341,13 @@ def test_estimate_bias_per_axis():
 def test_estimate_bias_norm_mode():
     sim = LanderSim(exp4_spec("norm"), 200, gen(22))
     rows = sim.rows
-    br = rows.bias_r.numpy()
+    br = rows.params.bias_r.numpy()
     np.testing.assert_array_equal(br[:, 0], br[:, 1])  # one scalar per episode
     np.testing.assert_array_equal(br[:, 0], br[:, 2])
-    r, v = rows.r.numpy(), rows.v.numpy()
+    r, v = rows.state.r.numpy(), rows.state.v.numpy()
     r_est, v_est = sim.estimate()
     np.testing.assert_allclose(r_est.numpy(), r + br * np.linalg.norm(r, axis=1, keepdims=True), rtol=1e-14)
-    np.testing.assert_allclose(v_est.numpy(), v + rows.bias_v.numpy() * np.linalg.norm(v, axis=1, keepdims=True),
+    np.testing.assert_allclose(v_est.numpy(), v + rows.params.bias_v.numpy() * np.linalg.norm(v, axis=1, keepdims=True),
                                rtol=1e-14)
     # Hand example: |r| = |(300, 400, 1200)| = 1300, p = 0.1 -> r + 130.
     sim = one_row_sim(exp4_spec("norm"), r=(300, 400, 1200), v=(0, 0, -50),
@@ -364,8 +366,8 @@ def test_rewards_use_true_state():
     out_u, out_b = unbiased.step(action), biased.step(action)
     assert float(out_b.reward_shaping[0]) == float(out_u.reward_shaping[0])
     assert float(out_b.reward_terminal[0]) == float(out_u.reward_terminal[0])
-    torch.testing.assert_close(biased.rows.r, unbiased.rows.r, rtol=0, atol=0)
-    torch.testing.assert_close(biased.rows.v, unbiased.rows.v, rtol=0, atol=0)
+    torch.testing.assert_close(biased.rows.state.r, unbiased.rows.state.r, rtol=0, atol=0)
+    torch.testing.assert_close(biased.rows.state.v, unbiased.rows.state.v, rtol=0, atol=0)
 
 
 def test_landing_bonus_uses_true_state():
@@ -448,10 +450,10 @@ def test_one_step_shaping_reward_by_hand():
     np.testing.assert_allclose(out.thrust[0].numpy(), T, rtol=1e-14)
     # Post-step state from the closed form over the 0.2 s navigation period.
     r1, v1, m1 = tsiolkovsky(r0, v0, m0, T, env, 0.2)
-    np.testing.assert_allclose(sim.rows.r[0].numpy(), r1, rtol=1e-12)
-    np.testing.assert_allclose(sim.rows.v[0].numpy(), v1, rtol=1e-12)
-    assert float(sim.rows.m[0]) == pytest.approx(m1, rel=1e-13)
-    assert float(sim.rows.t[0]) == pytest.approx(0.2, abs=1e-12)
+    np.testing.assert_allclose(sim.rows.state.r[0].numpy(), r1, rtol=1e-12)
+    np.testing.assert_allclose(sim.rows.state.v[0].numpy(), v1, rtol=1e-12)
+    assert float(sim.rows.state.m[0]) == pytest.approx(m1, rel=1e-13)
+    assert float(sim.rows.state.t[0]) == pytest.approx(0.2, abs=1e-12)
     vt, _ = hand_vtarg(list(r1), list(v1), field_v0)
     expected = -0.01 * np.linalg.norm(v1 - np.array(vt)) - 0.05 * np.linalg.norm(T) / 15000.0 + 0.01
     assert float(out.reward_shaping[0]) == pytest.approx(expected, abs=1e-11)
@@ -478,10 +480,10 @@ def test_terminal_bonus(r, v, bonus):
     assert float(out.reward_terminal[0]) == bonus
     assert bool(out.success[0]) == (bonus > 0)
     # Sub-stepping stops at the first state below z = 0.
-    z = float(sim.rows.r[0, 2])
+    z = float(sim.rows.state.r[0, 2])
     speed = abs(v[2]) + 0.05 * 3.7114
     assert -0.05 * speed - 1e-9 < z < 0.0
-    assert float(sim.rows.t[0]) < 0.2 - 1e-9
+    assert float(sim.rows.state.t[0]) < 0.2 - 1e-9
     # The shaping reward is still paid on the touchdown step.
     assert float(out.reward_shaping[0]) < 0.01
 
@@ -489,13 +491,13 @@ def test_terminal_bonus(r, v, bonus):
 def test_touchdown_row_frozen_by_later_steps():
     sim = one_row_sim(r=(0.0, 0.0, 0.1), v=(0.0, 0.0, -1.0))
     sim.step(torch.zeros(1, 3, dtype=F64))
-    r, v, m, t = (sim.rows.r.clone(), sim.rows.v.clone(), sim.rows.m.clone(), sim.rows.t.clone())
+    r, v, m, t = (sim.rows.state.r.clone(), sim.rows.state.v.clone(), sim.rows.state.m.clone(), sim.rows.state.t.clone())
     out = sim.step(torch.zeros(1, 3, dtype=F64))
     assert bool(out.terminated[0])
-    torch.testing.assert_close(sim.rows.r, r, rtol=0, atol=0)
-    torch.testing.assert_close(sim.rows.v, v, rtol=0, atol=0)
-    torch.testing.assert_close(sim.rows.m, m, rtol=0, atol=0)
-    torch.testing.assert_close(sim.rows.t, t, rtol=0, atol=0)
+    torch.testing.assert_close(sim.rows.state.r, r, rtol=0, atol=0)
+    torch.testing.assert_close(sim.rows.state.v, v, rtol=0, atol=0)
+    torch.testing.assert_close(sim.rows.state.m, m, rtol=0, atol=0)
+    torch.testing.assert_close(sim.rows.state.t, t, rtol=0, atol=0)
 
 
 # --------------------------------------------------------------- termination
@@ -505,9 +507,9 @@ def test_timeout_at_100s_is_truncation():
     action = torch.zeros(1, 3, dtype=F64)
     for k in range(1, 500):
         out = sim.step(action)
-        assert not bool(out.done[0]), f"finished early at step {k}, t = {float(sim.rows.t[0])}"
+        assert not bool(out.done[0]), f"finished early at step {k}, t = {float(sim.rows.state.t[0])}"
     out = sim.step(action)
-    assert float(sim.rows.t[0]) == pytest.approx(100.0, abs=1e-9)
+    assert float(sim.rows.state.t[0]) == pytest.approx(100.0, abs=1e-9)
     assert bool(out.truncated[0]) and not bool(out.terminated[0])
     assert int(out.outcome[0]) == TIMEOUT
     assert float(out.reward_terminal[0]) == 0.0
@@ -519,12 +521,12 @@ def test_divergence_is_truncation():
     # acceleration: nearly straight flight over the target at z ~ 1000 m.
     sim = one_row_sim(r=(-1000.0, 0.0, 1000.0), v=(100.0, 0.0, 0.0), env_accel=(0.0, 0.0, -1.0))
     action = torch.zeros(1, 3, dtype=F64)
-    range_min = float(sim.rows.r.norm())
+    range_min = float(sim.rows.state.r.norm())
     for k in range(1, 500):
         out = sim.step(action)
-        dist = float(sim.rows.r.norm())
+        dist = float(sim.rows.state.r.norm())
         range_min = min(range_min, dist)
-        assert float(sim.rows.range_min[0]) == pytest.approx(range_min, rel=1e-14)
+        assert float(sim.rows.state.range_min[0]) == pytest.approx(range_min, rel=1e-14)
         if out.done[0]:
             break
     else:
@@ -534,7 +536,7 @@ def test_divergence_is_truncation():
     assert bool(out.truncated[0]) and not bool(out.terminated[0])
     assert int(out.outcome[0]) == DIVERGED
     # sqrt(x^2 + 1000^2) > 1500 m once x > 1118 m, i.e. t ~ 21.2 s.
-    t = float(sim.rows.t[0])
+    t = float(sim.rows.state.t[0])
     assert 20.5 < t < 22.5, t
 
 
@@ -557,12 +559,12 @@ def test_path_glideslope_bonus_follows_the_path_not_the_touchdown_velocity():
         spec = replace(LanderSpec(), reward=RewardSpec(glideslope=definition))
         sim = one_row_sim(spec, r=(0.0, 0.0, 3.0), v=(0.0, 0.0, -1.2))
         for z in (3.0, 2.5, 2.0, 1.5, 1.0, 0.5):  # the navigation-step positions, set by hand
-            sim.rows.r, sim.rows.v = t64([[slope * z, 0.0, z]]), t64([[-slope * 1.2, 0.0, -1.2]])
+            sim.rows.state.r, sim.rows.state.v = t64([[slope * z, 0.0, z]]), t64([[-slope * 1.2, 0.0, -1.2]])
             assert not bool(sim.step(torch.zeros(1, 3, dtype=F64)).terminated[0])
         kick = -1.2 if slope else 0.6  # the last step's lateral velocity
-        sim.rows.r, sim.rows.v = t64([[slope * 0.1, 0.0, 0.1]]), t64([[kick, 0.0, -1.2]])
+        sim.rows.state.r, sim.rows.state.v = t64([[slope * 0.1, 0.0, 0.1]]), t64([[kick, 0.0, -1.2]])
         out = sim.step(torch.zeros(1, 3, dtype=F64))
-        assert bool(out.terminated[0]) and float(sim.rows.v.norm()) < 2.0
+        assert bool(out.terminated[0]) and float(sim.rows.state.v.norm()) < 2.0
         return float(out.reward_terminal[0])
 
     assert final_bonus("path", 0.0) == 10.0

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat, paper_tables
 from gnc_meta.guidance.drdv import DrdvConfig
+from gnc_meta.sim.sensors import StateFeatures
 from gnc_meta.sim.spec import (AsteroidSpec, IntegrationSpec, LanderSpec, PulsedThrust, RewardSpec, ShapingField,
                                SphericalInitialConditions, TerminationSpec, VehicleSpec, box)
 
@@ -25,7 +26,7 @@ ASTEROID_SIM = LanderSpec(
     disturbance_mps2=ZERO3,
     asteroid=AsteroidSpec(),
     pulsed=PulsedThrust(thrust_n=2.0),
-    observe_altitude=False,
+    observation=StateFeatures(altitude=False),
     shaping=ShapingField(tau1_s=250.0, piecewise=False, v0_mps=0.5),
     reward=RewardSpec(alpha=-1.0, beta=-0.01, bias=0.01, bonus=10.0, r_lim_m=1.0, v_lim_mps=0.2,
                       glideslope_min_deg=None, effort_scale_n=2.0,

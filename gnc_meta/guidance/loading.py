@@ -8,6 +8,7 @@ from pathlib import Path
 from gnc_meta import layout
 from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
+from gnc_meta.guidance import contract
 from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId, parse_policy, sort_key
 from gnc_meta.guidance.drdv import DrdvController
@@ -59,4 +60,6 @@ def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, s
             + (f" --steps {policy.steps}" if policy.steps else "") + (f" --seed {seed}" if seed else ""))
     from gnc_meta.guidance.networks import load_policy  # torch-heavy; only when needed
 
-    return load_policy(path)
+    controller = load_policy(path)
+    contract.check(controller.contract, spec.name, spec.sim, policy.name, path)
+    return controller

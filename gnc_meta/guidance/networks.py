@@ -18,6 +18,7 @@ from torch import nn
 from gnc_meta.errors import UserError
 from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId
+from gnc_meta.guidance.contract import PolicyContract
 from gnc_meta.sim.lander import Observation
 
 
@@ -131,15 +132,17 @@ class ValueNet(nn.Module):
 class LearnedPolicy(Controller):
     """A trained policy behind the controller interface: deterministic mean action."""
 
-    def __init__(self, policy: PolicyNet, scaler: ObsScaler, policy_id: PolicyId):
+    def __init__(self, policy: PolicyNet, scaler: ObsScaler, policy_id: PolicyId,
+                 contract: PolicyContract | None = None):
         self.policy, self.scaler, self.policy_id = policy.eval(), scaler, policy_id
+        self.contract = contract or PolicyContract(policy_id.name, None, None, None)
         self.name = policy_id.name
         self.config = {"policy": policy_id.name}
 
     def initial_state(self, n: int):
         if not self.policy.trunk.recurrent:
             return None
-        return torch.zeros(1, n, self.policy.trunk.hidden_size)
+        return torch.zeros(1, n, self.policy.trunk.hidden_size, device=self.policy.log_var.device)
 
     def act(self, obs: Observation, state):
         x = self.scaler(obs.vector).unsqueeze(1)  # (N, 1, obs_dim)
@@ -149,16 +152,19 @@ class LearnedPolicy(Controller):
 
 
 def save_policy(path: Path, policy: PolicyNet, scaler: ObsScaler, policy_id: PolicyId,
-                obs_dim: int, act_dim: int, extra: dict | None = None) -> None:
+                obs_dim: int, act_dim: int, extra: dict | None = None,
+                contract: PolicyContract | None = None) -> None:
+    """Write policy.pt: weights, scaler and the contract (gnc_meta.guidance.contract)."""
     from gnc_meta import io
 
     payload = {"format": "gnc-meta-policy-1", "kind": policy_id.kind, "steps": policy_id.steps,
                "obs_dim": obs_dim, "act_dim": act_dim, "policy": policy.state_dict(),
-               "scaler": scaler.state_dict(), "extra": extra or {}}
+               "scaler": scaler.state_dict(), "extra": extra or {},  # load_policy maps them to its device
+               **(contract or PolicyContract(policy_id.name, None, None, None)).to_payload()}
     io.atomic_write(path, lambda p: torch.save(payload, p))
 
 
-def load_policy(path: Path) -> LearnedPolicy:
+def load_policy(path: Path, device: torch.device | str | None = None) -> LearnedPolicy:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
         if not isinstance(payload, dict) or payload.get("format") != "gnc-meta-policy-1":
@@ -168,6 +174,7 @@ def load_policy(path: Path) -> LearnedPolicy:
         policy.load_state_dict(payload["policy"])
         scaler = ObsScaler(payload["obs_dim"])
         scaler.load_state_dict(payload["scaler"])
+        contract = PolicyContract.from_payload(payload, input_size=policy.trunk.l1.in_features)
     except Exception as exc:  # a corrupt or mismatched file is a user-facing problem
         raise UserError(f"cannot load policy {path}: {exc}; retrain it with gnc-meta train") from None
-    return LearnedPolicy(policy, scaler, pid)
+    return LearnedPolicy(policy.to(device), scaler.to(device), pid, contract)

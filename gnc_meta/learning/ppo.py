@@ -90,15 +90,25 @@ class Rollout:
     reward_terminal: torch.Tensor  # (L, E)
     mask: torch.Tensor  # (L, E) bool: the episode was running at this step
     h_policy: torch.Tensor | None  # (L, E, H) policy hidden state before each step
-    stats: dict  # terminal statistics of the E episodes
+    stats: "EpisodeStats"  # terminal statistics of the E episodes
 
     @property
     def steps(self) -> int:
         return int(self.mask.sum())
 
 
-def lander_factory(spec: LanderSpec) -> Callable[[int, torch.Generator], LanderSim]:
-    return lambda n, generator: LanderSim(spec, n, generator)
+@dataclass
+class EpisodeStats:
+    """Terminal statistics of a rollout's E episodes."""
+
+    r_f: torch.Tensor  # (E,) [m] |r| at the end
+    v_f: torch.Tensor  # (E,) [m/s] |v| at the end
+    success: torch.Tensor  # (E,) bool: landed within the limits
+
+
+def lander_factory(spec: LanderSpec, device: torch.device | str | None = None
+                   ) -> Callable[[int, torch.Generator], LanderSim]:
+    return lambda n, generator: LanderSim(spec, n, generator, device=device)
 
 
 def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: int,
@@ -106,19 +116,22 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
     """Run `episodes` stochastic episodes in lockstep on make_sim(episodes, sim_gen)
     (a LanderSim, or anything with its observe / step / terminal_stats). Returns
     the rollout and the raw observations (M, obs_dim) of the running steps, for the scaler.
+    Everything runs on the policy's device; the random draws come from the (CPU)
+    generators, so a seed gives the same rollout on every device.
 
     With only a few dozen rows the cost of a step is per-operation overhead,
     not arithmetic, so finished rows keep stepping (masked out) instead of
     being gathered away."""
     sim = make_sim(episodes, sim_gen)
+    device = policy.log_var.device
     recurrent = policy.trunk.recurrent
-    h = torch.zeros(1, episodes, policy.trunk.hidden_size) if recurrent else None
+    h = torch.zeros(1, episodes, policy.trunk.hidden_size, device=device) if recurrent else None
     std = (0.5 * policy.log_var.detach()).exp()
     obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l, raw_l = [], [], [], [], [], [], [], []
-    r_f = torch.zeros(episodes, 3, dtype=torch.float64)
-    v_f = torch.zeros(episodes, 3, dtype=torch.float64)
-    success = torch.zeros(episodes, dtype=torch.bool)
-    alive = torch.ones(episodes, dtype=torch.bool)
+    r_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
+    v_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
+    success = torch.zeros(episodes, dtype=torch.bool, device=device)
+    alive = torch.ones(episodes, dtype=torch.bool, device=device)
     with torch.no_grad():
         while bool(alive.any()):
             raw = sim.observe().vector
@@ -129,7 +142,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
             else:
                 mean, _ = policy(x.unsqueeze(1))
             mean = mean.squeeze(1)
-            action = mean + std * torch.randn(mean.shape, generator=action_gen)
+            action = mean + std * torch.randn(mean.shape, generator=action_gen).to(device)
             out = sim.step(action)
             raw_l.append(raw[alive])
             obs_l.append(x)
@@ -141,7 +154,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
             ended = out.done & alive
             if bool(ended.any()):
                 stats = sim.terminal_stats(ended)
-                r_f[ended], v_f[ended] = stats["r"], stats["v"]
+                r_f[ended], v_f[ended] = stats.r, stats.v
                 success[ended] = out.success[ended]
                 alive &= ~ended
     length = len(mask_l)
@@ -151,14 +164,14 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
     def stack(items):
         t = torch.stack(items) * (mask.view(length, episodes, *([1] * (items[0].dim() - 1))))
         if padded > length:
-            t = torch.cat([t, torch.zeros((padded - length,) + t.shape[1:], dtype=t.dtype)])
+            t = torch.cat([t, torch.zeros((padded - length,) + t.shape[1:], dtype=t.dtype, device=t.device)])
         return t
 
     rollout = Rollout(
         obs=stack(obs_l), action=stack(act_l), logp=stack(logp_l),
         reward_shaping=stack(rs_l), reward_terminal=stack(rt_l),
         mask=stack(mask_l).bool(), h_policy=stack(h_l) if recurrent else None,
-        stats={"r_f": r_f.norm(dim=-1), "v_f": v_f.norm(dim=-1), "success": success},
+        stats=EpisodeStats(r_f=r_f.norm(dim=-1), v_f=v_f.norm(dim=-1), success=success),
     )
     return rollout, torch.cat(raw_l)
 
@@ -224,6 +237,20 @@ class ClipServo:
 
 
 @dataclass
+class Chunks:
+    """A rollout cut into T-step chunks, batch first (the B chunks whose episode was
+    running at their first step): what one PPO update trains on."""
+
+    obs: torch.Tensor  # (B, T, obs_dim) scaled observations
+    action: torch.Tensor  # (B, T, act_dim)
+    logp: torch.Tensor  # (B, T) log-probability under the rollout's policy
+    mask: torch.Tensor  # (B, T) float: 1 where the episode was running
+    target: torch.Tensor  # (B, T) value targets (discounted returns)
+    h_pi: torch.Tensor | None  # (1, B, H) policy GRU state at each chunk's start (None: MLP)
+    h_v: torch.Tensor | None  # (1, B, H) value GRU state at each chunk's start
+
+
+@dataclass
 class UpdateStats:
     kl: float
     clip: float
@@ -237,11 +264,12 @@ class UpdateStats:
 class PPO:
     """Networks, optimisers and the update rule."""
 
-    def __init__(self, obs_dim: int, act_dim: int, cfg: TrainConfig):
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TrainConfig, device: torch.device | str | None = None):
         self.cfg = cfg
-        self.policy = PolicyNet(obs_dim, act_dim, cfg.recurrent, cfg.log_var_init)
-        self.value = ValueNet(obs_dim, cfg.recurrent)
-        self.scaler = ObsScaler(obs_dim)
+        # Built on the CPU (the same initial weights for a seed everywhere), then moved.
+        self.policy = PolicyNet(obs_dim, act_dim, cfg.recurrent, cfg.log_var_init).to(device)
+        self.value = ValueNet(obs_dim, cfg.recurrent).to(device)
+        self.scaler = ObsScaler(obs_dim).to(device)
         self.base_policy_lr = cfg.policy_lr / math.sqrt(self.policy.trunk.hidden_size)
         self.policy_opt = torch.optim.Adam([
             {"params": list(self.policy.trunk.parameters()), "lr_scale": 1.0},
@@ -251,19 +279,18 @@ class PPO:
                                           lr=cfg.value_lr / math.sqrt(self.value.trunk.hidden_size))
         self.servo = ClipServo(cfg)
 
-    def _chunks(self, rollout: Rollout):
+    def _chunks(self, rollout: Rollout) -> Chunks:
         T = self.cfg.unroll_steps if self.cfg.recurrent else 1
         mask = chunk(rollout.mask, T)  # (B, T)
         keep = mask[:, 0]  # a chunk is used if its episode was running at its first step
-        data = {
-            "obs": chunk(rollout.obs, T)[keep], "action": chunk(rollout.action, T)[keep],
-            "logp": chunk(rollout.logp, T)[keep], "mask": mask[keep].float(),
-            "target": chunk(value_targets(rollout, self.cfg), T)[keep],
-        }
-        data["h_pi"] = chunk_start(rollout.h_policy, T)[:, keep] if rollout.h_policy is not None else None
         h_v = self.value_hidden(rollout)
-        data["h_v"] = chunk_start(h_v, T)[:, keep] if h_v is not None else None
-        return data
+        return Chunks(
+            obs=chunk(rollout.obs, T)[keep], action=chunk(rollout.action, T)[keep],
+            logp=chunk(rollout.logp, T)[keep], mask=mask[keep].float(),
+            target=chunk(value_targets(rollout, self.cfg), T)[keep],
+            h_pi=chunk_start(rollout.h_policy, T)[:, keep] if rollout.h_policy is not None else None,
+            h_v=chunk_start(h_v, T)[:, keep] if h_v is not None else None,
+        )
 
     def value_hidden(self, rollout: Rollout) -> torch.Tensor | None:
         """The value GRU's hidden state before each step, from one pass over whole episodes."""
@@ -279,12 +306,12 @@ class PPO:
     def update(self, rollout: Rollout) -> UpdateStats:
         cfg = self.cfg
         data = self._chunks(rollout)
-        h_v = data["h_v"]
-        mask, n = data["mask"], data["mask"].sum()
+        h_v = data.h_v
+        mask, n = data.mask, data.mask.sum()
 
         with torch.no_grad():
-            v_old, _ = self.value(data["obs"], h_v)
-        adv = data["target"] - v_old
+            v_old, _ = self.value(data.obs, h_v)
+        adv = data.target - v_old
         a_mean = (adv * mask).sum() / n
         a_std = (((adv - a_mean) ** 2 * mask).sum() / n).sqrt()
         adv = (adv - a_mean) / (a_std + 1e-6)
@@ -295,13 +322,13 @@ class PPO:
         eps = self.servo.clip
         kl, epochs = 0.0, 0
         for epoch in range(cfg.policy_epochs + 1):
-            mean, _ = self.policy(data["obs"], data["h_pi"])
-            logp = self.policy.log_prob(mean, data["action"])
+            mean, _ = self.policy(data.obs, data.h_pi)
+            logp = self.policy.log_prob(mean, data.action)
             # KL of the policy as it stands (after `epoch` steps): one forward serves both.
-            kl = float(0.5 * (((logp.detach() - data["logp"]) ** 2) * mask).sum() / n)
+            kl = float(0.5 * (((logp.detach() - data.logp) ** 2) * mask).sum() / n)
             if epoch == cfg.policy_epochs or kl > cfg.kl_early_stop * cfg.kl_target:
                 break
-            ratio = torch.exp(logp - data["logp"])
+            ratio = torch.exp(logp - data.logp)
             surrogate = torch.minimum(ratio * adv, ratio.clamp(1 - eps, 1 + eps) * adv)
             loss = -(surrogate * mask).sum() / n
             self.policy_opt.zero_grad()
@@ -312,10 +339,10 @@ class PPO:
         self.servo.update(kl)
 
         # Value function: clipped squared error to the discounted returns.
-        target = data["target"]
+        target = data.target
         value_loss = 0.0
         for _ in range(cfg.value_epochs):
-            v, _ = self.value(data["obs"], h_v)
+            v, _ = self.value(data.obs, h_v)
             v_clipped = v_old + (v - v_old).clamp(-cfg.value_clip, cfg.value_clip)
             err = torch.maximum((v - target) ** 2, (v_clipped - target) ** 2)
             loss = (err * mask).sum() / n

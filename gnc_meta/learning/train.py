@@ -23,9 +23,11 @@ from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.loading import POLICY_FILE
+from gnc_meta.guidance.contract import PolicyContract, observation_record
 from gnc_meta.guidance.networks import save_policy
 from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory
 from gnc_meta.sim.lander import LanderSim
+from gnc_meta.sim.spec import upgrade_spec_json
 
 CHECKPOINT_FILE = "checkpoint.pt"
 CURVE_FILE = "learning_curve.csv"
@@ -81,7 +83,8 @@ def _same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
 
     def core(ident: dict) -> dict:
         train_cfg = {**defaults, **ident["train"]}
-        return {**ident, "train": {k: v for k, v in train_cfg.items() if k not in ignored}}
+        return {**ident, "train": {k: v for k, v in train_cfg.items() if k not in ignored},
+                "sim": upgrade_spec_json(ident["sim"])}
 
     return core(saved) == core(identity)
 
@@ -148,13 +151,13 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
             ppo.scaler.update(raw)
             stats = ppo.update(rollout)
             update += 1
-            r_f, v_f = rollout.stats["r_f"], rollout.stats["v_f"]
+            r_f, v_f = rollout.stats.r_f, rollout.stats.v_f
             ret = (rollout.reward_shaping + rollout.reward_terminal).sum(0)
             row = {
                 "update": update, "episodes": update * cfg.episodes_per_update,
                 "r_mean": float(r_f.mean()), "r_sigma": float(r_f.std()), "r_max": float(r_f.max()),
                 "v_mean": float(v_f.mean()), "v_sigma": float(v_f.std()), "v_max": float(v_f.max()),
-                "success_rate": float(rollout.stats["success"].float().mean()),
+                "success_rate": float(rollout.stats.success.float().mean()),
                 "return_mean": float(ret.mean()), "kl": stats.kl, "clip": stats.clip,
                 "lr_multiplier": stats.lr_multiplier, "policy_epochs": stats.policy_epochs,
                 "value_loss": stats.value_loss, "explained_variance": stats.explained_variance,
@@ -173,7 +176,8 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
     save_checkpoint(finished=True)
     wall = wall_before + time.perf_counter() - t0
     save_policy(out_dir / POLICY_FILE, ppo.policy, ppo.scaler, policy, obs_dim, act_dim,
-                extra={"experiment": spec.name, "seed": seed, "updates": update})
+                extra={"experiment": spec.name, "seed": seed, "updates": update},
+                contract=PolicyContract(policy.name, spec.name, observation_record(spec.training_sim), identity))
     frame = pd.DataFrame(curve)
     io.write_json(out_dir / TRAIN_MANIFEST_FILE, {
         **identity, "updates": update, "episodes": update * cfg.episodes_per_update,

@@ -14,40 +14,31 @@ from dataclasses import dataclass
 
 import torch
 
-from gnc_meta.sim import physics
+from gnc_meta.sim import physics, state as state_mod
+from gnc_meta.sim.observation import make_observer
+from gnc_meta.sim.reward import Outcome, RewardTerms, Termination, reward_terms, termination
 from gnc_meta.sim.shaping import target_velocity
 from gnc_meta.sim.spec import LanderSpec
+from gnc_meta.sim.state import EpisodeParams, LanderState, NavEstimate
 
-# Episode outcomes, stored per episode in the results.
-RUNNING, LANDED, TIMEOUT, DIVERGED = 0, 1, 2, 3
-OUTCOME_NAMES = {RUNNING: "running", LANDED: "landed", TIMEOUT: "timeout", DIVERGED: "diverged"}
+# Episode outcomes, stored per episode in the results (gnc_meta.sim.reward.Outcome).
+RUNNING, LANDED, TIMEOUT, DIVERGED = (int(o) for o in Outcome)
+OUTCOME_NAMES = {int(o): o.label for o in Outcome}
 
 
 @dataclass
 class Rows:
-    """Per-episode tensors of the running episodes; every field has N rows."""
+    """The running episodes: state and parameters, N rows each."""
 
     episode: torch.Tensor  # (N,) int64 index of the episode in its batch
-    r: torch.Tensor  # (N, 3) [m] position, target-centred frame
-    v: torch.Tensor  # (N, 3) [m/s]
-    m: torch.Tensor  # (N,) [kg]
-    t: torch.Tensor  # (N,) [s]
-    mass0: torch.Tensor  # (N,) [kg] mass at episode start
-    v0: torch.Tensor  # (N,) [m/s] shaping-field speed (|v| at start)
-    range_min: torch.Tensor  # (N,) [m] running minimum of |r|
-    env_accel: torch.Tensor  # (N, 3) [m/s^2] a_env + gravity, per episode
-    thrust_scale: torch.Tensor  # (N, 3) engine-failure divisor as a multiplier (1 = healthy)
-    bias_r: torch.Tensor  # (N, 3) p_r of experiment 4 (0 = no bias)
-    bias_v: torch.Tensor  # (N, 3) p_v
-    omega: torch.Tensor  # (N, 3) [rad/s] asteroid rotation (0 on Mars)
-    gm: torch.Tensor  # (N,) [m^3/s^2] asteroid G*M (0 on Mars)
+    state: LanderState
+    params: EpisodeParams
 
     def select(self, mask: torch.Tensor) -> "Rows":
-        return Rows(**{f.name: getattr(self, f.name)[mask] for f in dataclasses.fields(self)})
+        return state_mod.select(self, mask)
 
     def assign(self, mask: torch.Tensor, other: "Rows") -> None:
-        for f in dataclasses.fields(self):
-            getattr(self, f.name)[mask] = getattr(other, f.name)
+        state_mod.assign(self, mask, other)
 
     def __len__(self) -> int:
         return self.episode.shape[0]
@@ -58,7 +49,7 @@ class Observation:
     """What a controller sees: the policy's feature vector and the navigation
     estimate of the state (biased in experiment 4) that DR/DV needs."""
 
-    vector: torch.Tensor  # (N, obs_dim) paper Eq. (obs) [v - v_targ, z, t_go]; asteroid Eq. (aobs) [v - v_targ, t_go]
+    vector: torch.Tensor  # (N, obs_dim) from the spec's observation (gnc_meta.sim.observation)
     position: torch.Tensor  # (N, 3) estimated r [m]
     velocity: torch.Tensor  # (N, 3) estimated v [m/s]
     initial_mass: torch.Tensor  # (N,) true mass at episode start [kg] (DR/DV is given it)
@@ -72,39 +63,58 @@ class StepOutput:
     reward_terminal: torch.Tensor  # (N,) landing bonus stream
     terminated: torch.Tensor  # (N,) bool: touchdown (z < 0)
     truncated: torch.Tensor  # (N,) bool: time limit or divergence
-    outcome: torch.Tensor  # (N,) int64 RUNNING/LANDED/TIMEOUT/DIVERGED
+    outcome: torch.Tensor  # (N,) int64 Outcome values
     success: torch.Tensor  # (N,) bool: touchdown within the landing limits
     thrust: torch.Tensor  # (N, 3) [N] thrust applied during the period
+    terms: RewardTerms | None = None  # the reward term by term
+    end: Termination | None = None  # the end conditions by name
 
     @property
     def done(self) -> torch.Tensor:
         return self.terminated | self.truncated
 
 
+@dataclass
+class TerminalStats:
+    """Terminal statistics of finished episodes (`LanderSim.terminal_stats`)."""
+
+    episode: torch.Tensor  # (M,) int64
+    r: torch.Tensor  # (M, 3) [m]
+    v: torch.Tensor  # (M, 3) [m/s]
+    fuel_kg: torch.Tensor  # (M,)
+    glideslope_deg: torch.Tensor  # (M,)
+    time_s: torch.Tensor  # (M,)
+
+
 class LanderSim:
-    """N landing episodes stepped together. All randomness from `generator`."""
+    """N landing episodes stepped together. All randomness from `generator`.
+
+    Every draw is made on the CPU from `generator` and then moved to `device`, so a
+    seed gives the same episodes on every device."""
 
     act_dim = 3
 
     def __init__(self, spec: LanderSpec, num_episodes: int, generator: torch.Generator,
-                 dtype: torch.dtype = torch.float64):
+                 dtype: torch.dtype = torch.float64, device: torch.device | str | None = None):
         self.spec = spec
         self.dtype = dtype
+        self.device = torch.device(device or "cpu")
         self.generator = generator
-        self.gravity = torch.tensor(spec.gravity_mps2, dtype=dtype)
+        self.gravity = torch.tensor(spec.gravity_mps2, dtype=dtype)  # CPU: used by the draws
         self.obs_dim = spec.obs_dim
+        self.observer = make_observer(spec)
         if spec.asteroid is not None:
-            self.target = torch.tensor(spec.asteroid.target_position_m, dtype=dtype)
+            self.target = torch.tensor(spec.asteroid.target_position_m, dtype=dtype, device=self.device)
         self.rows = self.sample_rows(num_episodes)
         # Navigation-step positions of each episode (slot = Rows.episode), for the
         # path glideslope; slots are reused by reset_rows, whose t restarts at 0.
-        self.path = (torch.zeros(num_episodes, self.max_steps + 1, 3, dtype=dtype)
+        self.path = (torch.zeros(num_episodes, self.max_steps + 1, 3, dtype=dtype, device=self.device)
                      if spec.reward.glideslope == "path" else None)
-        self.path_count = torch.zeros(num_episodes, dtype=torch.long)
+        self.path_count = torch.zeros(num_episodes, dtype=torch.long, device=self.device)
 
     # ----- episode start -------------------------------------------------
-    def sample_rows(self, n: int, first_episode: int = 0) -> Rows:
-        """Draw n initial conditions and per-episode parameters, in a fixed order."""
+    def sample_params(self, n: int) -> EpisodeParams:
+        """Draw n episodes' parameters (gnc_meta.sim.state), in a fixed order, on the CPU."""
         spec, g, dt = self.spec, self.generator, self.dtype
         r, v, m = spec.initial.sample(n, g, dt)
         env_accel = spec.disturbance_mps2.sample(n, g, dt) + self.gravity
@@ -118,19 +128,27 @@ class LanderSim:
         scale[failed, 2] = 1.0 / fail.vertical_factor
         bias_r = self._sample_bias(spec.bias.position, n)
         bias_v = self._sample_bias(spec.bias.velocity, n)
-        v0 = v.norm(dim=-1) if spec.shaping.v0_mps is None else torch.full((n,), spec.shaping.v0_mps, dtype=dt)
-        omega, gm = torch.zeros(n, 3, dtype=dt), torch.zeros(n, dtype=dt)
+        omega, asteroid_mass = torch.zeros(n, 3, dtype=dt), torch.zeros(n, dtype=dt)
         if spec.asteroid is not None:  # drawn after everything Mars draws, so Mars streams are unchanged
             ast = spec.asteroid
             omega = ast.rotation_radps.sample(n, g, dt)
             env_accel = env_accel + ast.srp_mps2.sample(n, g, dt)
-            gm = ast.gravitational_constant * ast.mass_kg.sample(n, g, dt)[:, 0]
-        return Rows(
-            episode=torch.arange(first_episode, first_episode + n),
-            r=r, v=v, m=m, t=torch.zeros(n, dtype=dt), mass0=m.clone(), v0=v0,
-            range_min=r.norm(dim=-1), env_accel=env_accel, thrust_scale=scale,
-            bias_r=bias_r, bias_v=bias_v, omega=omega, gm=gm,
-        )
+            asteroid_mass = ast.mass_kg.sample(n, g, dt)[:, 0]
+        return state_mod.derive(EpisodeParams(r0=r, v0=v, env_accel=env_accel, thrust_scale=scale, bias_r=bias_r,
+                                         bias_v=bias_v, omega=omega, mass0=m, asteroid_mass_kg=asteroid_mass), spec)
+
+    def start_rows(self, params: EpisodeParams, first_episode: int = 0) -> Rows:
+        """Rows for episodes starting with `params` (moved to the simulator's device)."""
+        params = state_mod.select(params, slice(None))  # a shallow copy to move
+        for f in dataclasses.fields(params):
+            setattr(params, f.name, getattr(params, f.name).to(self.device))
+        n = params.mass0.shape[0]
+        return Rows(episode=torch.arange(first_episode, first_episode + n, device=self.device),
+                    state=LanderState.initial(params), params=params)
+
+    def sample_rows(self, n: int, first_episode: int = 0) -> Rows:
+        """Draw n initial conditions and per-episode parameters."""
+        return self.start_rows(self.sample_params(n), first_episode)
 
     def _sample_bias(self, dist, n: int) -> torch.Tensor:
         if dist is None:
@@ -156,50 +174,48 @@ class LanderSim:
         return len(self.rows)
 
     # ----- observation ----------------------------------------------------
-    def estimate(self) -> tuple[torch.Tensor, torch.Tensor]:
+    def estimate(self) -> NavEstimate:
         """Navigation estimate of (r, v): the true state, biased in experiment 4."""
-        rows, mode = self.rows, self.spec.bias.mode
+        st, p, mode = self.rows.state, self.rows.params, self.spec.bias.mode
         if mode == "per_axis":
-            return rows.r + rows.bias_r * rows.r.abs(), rows.v + rows.bias_v * rows.v.abs()
-        return (rows.r + rows.bias_r * rows.r.norm(dim=-1, keepdim=True),
-                rows.v + rows.bias_v * rows.v.norm(dim=-1, keepdim=True))
+            return NavEstimate(st.r + p.bias_r * st.r.abs(), st.v + p.bias_v * st.v.abs())
+        return NavEstimate(st.r + p.bias_r * st.r.norm(dim=-1, keepdim=True),
+                           st.v + p.bias_v * st.v.norm(dim=-1, keepdim=True))
 
     def observe(self) -> Observation:
-        r_est, v_est = self.estimate()
-        v_targ, t_go = target_velocity(r_est, v_est, self.rows.v0, self.spec.shaping)
-        parts = [v_est - v_targ, r_est[:, 2:3], t_go.unsqueeze(-1)]
-        if not self.spec.observe_altitude:
-            del parts[1]
-        vector = torch.cat(parts, dim=-1)
-        return Observation(vector, r_est, v_est, self.rows.mass0)
+        nav = self.estimate()
+        vector = self.observer(self.rows.state, self.rows.params, nav)
+        return Observation(vector, nav.r, nav.v, self.rows.params.mass0)
 
     # ----- dynamics -------------------------------------------------------
     def thrust(self, action: torch.Tensor) -> torch.Tensor:
         spec, veh = self.spec, self.spec.vehicle
         if spec.pulsed is not None:
             return physics.pulsed_thrust(action.to(self.dtype), spec.pulsed.thrust_n, spec.pulsed.threshold)
-        return physics.mars_thrust(action.to(self.dtype), self.rows.thrust_scale,
+        return physics.mars_thrust(action.to(self.dtype), self.rows.params.thrust_scale,
                                    veh.thrust_min_n, veh.thrust_max_n)
 
     def _integrate(self, r, v, m, thrust, mdot):
         """One RK4 step of dt with the thrust held."""
-        spec, rows = self.spec, self.rows
+        spec, params = self.spec, self.rows.params
         dt, dry = spec.integration.dt_s, spec.vehicle.dry_mass_kg
         if spec.asteroid is None:  # Mars: constant non-thrust acceleration over the hold
-            return physics.rk4_step_constant_accel(r, v, m, thrust, mdot, rows.env_accel, dt, dry)
+            return physics.rk4_step_constant_accel(r, v, m, thrust, mdot, params.env_accel, dt, dry)
         attractive = spec.asteroid.attractive
+        gm = spec.asteroid.gravitational_constant * params.asteroid_mass_kg  # (N,) [m^3/s^2]
 
         def accel(ri, vi):
-            return physics.asteroid_accel(ri, vi, self.target, rows.gm, rows.omega, rows.env_accel, attractive)
+            return physics.asteroid_accel(ri, vi, self.target, gm, params.omega, params.env_accel, attractive)
 
         return physics.rk4_step(r, v, m, thrust, mdot, accel, dt, dry)
 
     def step(self, action: torch.Tensor) -> StepOutput:
         """Hold `action` (N, 3), thrust / T_max, for one navigation period."""
         spec, rows, veh = self.spec, self.rows, self.spec.vehicle
+        st = rows.state
         thrust = self.thrust(action)
         mdot = physics.mass_flow(thrust, veh.isp_s, veh.g_ref_mps2)
-        r, v, m, t = rows.r, rows.v, rows.m, rows.t
+        r, v, m, t = st.r, st.v, st.m, st.t
         dt = spec.integration.dt_s
         if self.path is not None:
             # Rows kept stepping after their end (masked out) must not index past the buffer.
@@ -216,47 +232,37 @@ class LanderSim:
             m = torch.where(landed, m, m_new)
             t = torch.where(landed, t, t + dt)
             landed = r[:, 2] < 0
-        rows.r, rows.v, rows.m, rows.t = r, v, m, t
+        st.r, st.v, st.m, st.t = r, v, m, t
 
         # Rewards on the true state after the step (paper Eq. reward_func).
         rew = spec.reward
-        v_targ, _ = target_velocity(r, v, rows.v0, spec.shaping)
-        shaping = (rew.alpha * (v - v_targ).norm(dim=-1)
-                   + rew.beta * thrust.norm(dim=-1) / spec.effort_scale_n + rew.bias)
+        v_targ, _ = target_velocity(r, v, rows.params.shaping_speed, spec.shaping)
         success = landed & (r.norm(dim=-1) < rew.r_lim_m) & (v.norm(dim=-1) < rew.v_lim_mps)
         if rew.glideslope_min_deg is not None and bool(success.any()):
             touched = success.clone()
             success[touched] = self.glideslope_deg(touched) > rew.glideslope_min_deg
-        terminal = rew.bonus * success.to(self.dtype)
+        terms = reward_terms(spec, v, v_targ, thrust, success)
 
         dist = r.norm(dim=-1)
-        rows.range_min = torch.minimum(rows.range_min, dist)
-        diverged = ~landed & (dist > rows.range_min + spec.termination.divergence_m)
-        timeout = ~landed & ~diverged & (t >= spec.termination.time_limit_s - 1e-9)
-        outcome = torch.full_like(rows.episode, RUNNING)
-        outcome[landed] = LANDED
-        outcome[timeout] = TIMEOUT
-        outcome[diverged] = DIVERGED
-        return StepOutput(shaping, terminal, landed, timeout | diverged, outcome, success, thrust)
+        st.range_min = torch.minimum(st.range_min, dist)
+        end = termination(spec, landed, dist, st.range_min, t)
+        return StepOutput(terms.shaping, terms.terminal, end.terminated, end.truncated, end.outcome, success,
+                          thrust, terms, end)
 
-    def terminal_stats(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    def terminal_stats(self, mask: torch.Tensor) -> TerminalStats:
         """Terminal statistics of the rows in `mask` (call right after `step`)."""
         rows = self.rows.select(mask)
-        return {
-            "episode": rows.episode,
-            "r": rows.r, "v": rows.v,
-            "fuel_kg": rows.mass0 - rows.m,
-            "glideslope_deg": self.glideslope_deg(mask),
-            "time_s": rows.t,
-        }
+        st = rows.state
+        return TerminalStats(episode=rows.episode, r=st.r, v=st.v, fuel_kg=rows.params.mass0 - st.m,
+                             glideslope_deg=self.glideslope_deg(mask), time_s=st.t)
 
     def glideslope_deg(self, mask: torch.Tensor) -> torch.Tensor:
         """Glideslope of the rows in `mask` at their current state (call right after
         `step`), measured as RewardSpec.glideslope says."""
         rows = self.rows.select(mask)
         if self.path is None:
-            return physics.velocity_glideslope_deg(rows.v)
-        return physics.path_glideslope_deg(self.path[rows.episode], self.path_count[rows.episode], rows.r,
+            return physics.velocity_glideslope_deg(rows.state.v)
+        return physics.path_glideslope_deg(self.path[rows.episode], self.path_count[rows.episode], rows.state.r,
                                            self.spec.reward.glideslope_ref_height_m)
 
     @property

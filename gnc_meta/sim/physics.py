@@ -119,10 +119,10 @@ def path_glideslope_deg(path: torch.Tensor, count: torch.Tensor, r: torch.Tensor
 
     path (N, K, 3) navigation-step positions, of which the first count (N,) are
     valid; r (N, 3) the current position. -> (N,)."""
-    k = torch.arange(path.shape[1])
+    k = torch.arange(path.shape[1], device=path.device)
     far = ((path[..., 2] - r[:, None, 2]).abs() > ref_height_m) & (k < count[:, None])
     last = torch.where(far, k, -1).amax(dim=1)  # -1: none
-    ref = path[torch.arange(path.shape[0]), last.clamp_min(0)]
+    ref = path[torch.arange(path.shape[0], device=path.device), last.clamp_min(0)]
     gs = (ref[:, 2] - r[:, 2]).abs() / (ref[:, :2] - r[:, :2]).norm(dim=-1)
     gs = torch.where(last >= 0, gs, torch.full_like(gs, PATH_GLIDESLOPE_NONE))
     return torch.rad2deg(torch.atan(gs))

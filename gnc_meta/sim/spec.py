@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures
+
 
 @dataclass(frozen=True)
 class UniformBox:
@@ -228,7 +230,8 @@ class LanderSpec:
     initial: InitialConditions | SphericalInitialConditions = field(default_factory=InitialConditions)
     asteroid: AsteroidSpec | None = None  # None: Mars (uniform gravity); else asteroid dynamics
     pulsed: PulsedThrust | None = None  # None: norm-clipped throttleable engine (Mars)
-    observe_altitude: bool = True  # Mars obs [v - v_targ, z, t_go]; asteroid [v - v_targ, t_go]
+    # What the policy observes (gnc_meta.sim.sensors); Mars [v - v_targ, z, t_go], asteroid without z.
+    observation: StateFeatures | AltimeterSpec = field(default_factory=StateFeatures)
     # a_env of Eq. (EQOM1b): per episode, per axis (paper: U(-0.2, 0.2) m/s^2)
     disturbance_mps2: UniformBox = box((-0.2, 0.2), (-0.2, 0.2), (-0.2, 0.2))
     # Beyond the paper's tables: gravity's z drawn per episode (None: fixed gravity_mps2).
@@ -246,9 +249,19 @@ class LanderSpec:
 
     @property
     def obs_dim(self) -> int:
-        return 5 if self.observe_altitude else 4
+        return self.observation.dim
 
     @property
     def action_scale_n(self) -> float:
         """Thrust that an action of 1 commands: T_max, or the pulse thrust per axis."""
         return self.pulsed.thrust_n if self.pulsed else self.vehicle.thrust_max_n
+
+
+def upgrade_spec_json(sim: dict) -> dict:
+    """A LanderSpec as JSON (`io.to_jsonable`) from before `observation` replaced the
+    `observe_altitude` flag, in today's fields (so older checkpoints still match)."""
+    if "observe_altitude" not in sim:
+        return sim
+    sim = dict(sim)
+    sim["observation"] = {"altitude": sim.pop("observe_altitude")}
+    return sim

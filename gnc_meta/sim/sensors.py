@@ -1,0 +1,120 @@
+"""What the lander observes, as frozen data: the specs `LanderSpec.observation` holds.
+
+* `StateFeatures`: the paper's features from the navigation estimate, Eq. (obs)
+  [v - v_targ, z, t_go] on Mars, Eq. (aobs) [v - v_targ, t_go] on the asteroid.
+* `AltimeterSpec`: beams (a `BeamPattern` about a boresight that a `PointingLaw`
+  gives) cast on a surface (gnc_meta.sim.surfaces); each beam returns its slant range
+  and Doppler closing speed -d.v (REFERENCE, Exp3 and Exp6).
+
+`gnc_meta.sim.observation.make_observer` turns a spec into the observation function.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from gnc_meta.sim.surfaces import FlatPlane
+
+
+@dataclass(frozen=True)
+class StateFeatures:
+    """[v - v_targ (3), z, t_go] from the navigation estimate; without z if not `altitude`."""
+
+    altitude: bool = True
+
+    @property
+    def dim(self) -> int:
+        return 5 if self.altitude else 4
+
+
+@dataclass(frozen=True)
+class BeamPattern:
+    """Beam k points `off_boresight_deg[k]` from the boresight, at azimuth `azimuth_deg[k]`
+    measured from the projection of the frame's +x axis (+y when the boresight is near x)."""
+
+    off_boresight_deg: tuple[float, ...]
+    azimuth_deg: tuple[float, ...]
+
+    def __post_init__(self):
+        if len(self.off_boresight_deg) != len(self.azimuth_deg) or not self.off_boresight_deg:
+            raise ValueError("BeamPattern needs one azimuth per beam and at least one beam")
+
+    @property
+    def beams(self) -> int:
+        return len(self.off_boresight_deg)
+
+    def directions(self, boresight: torch.Tensor) -> torch.Tensor:
+        """Unit beam directions (N, K, 3) about unit boresights (N, 3)."""
+        b = boresight
+        ref = torch.zeros_like(b)
+        near_x = b[:, 0].abs() > 0.9
+        ref[:, 0] = (~near_x).to(b.dtype)
+        ref[:, 1] = near_x.to(b.dtype)
+        e1 = ref - (ref * b).sum(-1, keepdim=True) * b
+        e1 = e1 / e1.norm(dim=-1, keepdim=True)
+        e2 = torch.linalg.cross(b, e1)
+        theta = torch.deg2rad(torch.tensor(self.off_boresight_deg, dtype=b.dtype, device=b.device))
+        phi = torch.deg2rad(torch.tensor(self.azimuth_deg, dtype=b.dtype, device=b.device))
+        side = phi.cos()[None, :, None] * e1[:, None] + phi.sin()[None, :, None] * e2[:, None]  # (N, K, 3)
+        return theta.cos()[None, :, None] * b[:, None] + theta.sin()[None, :, None] * side
+
+
+# The paper's patterns (REFERENCE): exp3 four radar beams at pi/8, no centre beam;
+# exp6 a centre LIDAR beam and four at 12 deg.
+RADAR_FOUR = BeamPattern((22.5,) * 4, (0.0, 90.0, 180.0, 270.0))
+LIDAR_FIVE = BeamPattern((0.0,) + (12.0,) * 4, (0.0, 0.0, 90.0, 180.0, 270.0))
+
+
+@dataclass(frozen=True)
+class PointingLaw:
+    """Where the boresight points, from the true state:
+    "velocity": normalise(v_hat + offset) (exp6: offset 0; exp3, the authors: (-0.25, 0, -1));
+    "target": -r_hat, towards the target; "fixed": normalise(offset) (nadir: (0, 0, -1))."""
+
+    kind: str = "velocity"
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if self.kind not in ("velocity", "target", "fixed"):
+            raise ValueError(f"PointingLaw.kind must be 'velocity', 'target' or 'fixed', got {self.kind!r}")
+
+    def boresight(self, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Unit boresights (N, 3) for positions r and velocities v (N, 3)."""
+        offset = torch.tensor(self.offset, dtype=r.dtype, device=r.device)
+        if self.kind == "velocity":
+            b = v / v.norm(dim=-1, keepdim=True) + offset
+        elif self.kind == "target":
+            b = -r
+        else:
+            b = offset.expand_as(r)
+        return b / b.norm(dim=-1, keepdim=True)
+
+
+NADIR = PointingLaw("fixed", (0.0, 0.0, -1.0))
+
+
+@dataclass(frozen=True)
+class AltimeterSpec:
+    """Range + Doppler altimeter beams: observation [ranges (K), closing speeds (K)].
+    A beam that misses reads `max_range_m` and Doppler 0 (REFERENCE, Exp6)."""
+
+    beams: BeamPattern = RADAR_FOUR
+    pointing: PointingLaw = NADIR
+    surface: FlatPlane = FlatPlane()  # exp3 / exp6: a DTM or mesh spec with its path and sha256
+    max_range_m: float = 10_000.0
+
+    @property
+    def dim(self) -> int:
+        return 2 * self.beams.beams
+
+
+def altimeter_readings(spec: AltimeterSpec, surface, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """[ranges (K) [m], Doppler -d.v (K) [m/s]] (N, 2K) of beams from r with velocity v (N, 3)."""
+    d = spec.beams.directions(spec.pointing.boresight(r, v))  # (N, K, 3)
+    ranges, hit = surface.ray_cast(r, d)
+    ranges = torch.where(hit, ranges.clamp(max=spec.max_range_m), torch.full_like(ranges, spec.max_range_m))
+    doppler = torch.where(hit, -(d * v[:, None]).sum(-1), torch.zeros_like(ranges))
+    return torch.cat([ranges, doppler], dim=-1)
+

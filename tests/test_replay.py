@@ -1,0 +1,68 @@
+"""One definition of the per-episode draws (gnc_meta.sim.state): the test episodes of every
+registered experiment, replayed through the Gymnasium env from their episodes.csv.gz columns,
+end in the same terminal state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gnc_meta import experiments
+from gnc_meta.envs import INITIAL_STATE_KEYS, LanderEnv
+from gnc_meta.evaluation import run_episodes
+from gnc_meta.guidance.base import Controller
+from gnc_meta.guidance.drdv import DrdvController
+from gnc_meta.sim import state as sim_state
+
+
+class Hover(Controller):
+    """A fixed command, for experiments without a DR/DV baseline."""
+
+    name = "hover"
+
+    def act(self, obs, state):
+        return torch.tensor([0.0, 0.0, 0.3], dtype=torch.float64).expand(obs.position.shape[0], 3), state
+
+
+def controller_for(exp):
+    return DrdvController(exp.drdv) if exp.drdv is not None else Hover()
+
+
+@pytest.mark.parametrize("name", list(experiments.REGISTRY))
+def test_episodes_replay_through_the_env(name):
+    exp = experiments.get(name)
+    spec, controller = exp.sim, controller_for(exp)
+    df, _ = run_episodes(spec, controller, 3, seed=17)
+    # The draw columns of episodes.csv.gz are exactly the reset keys of this experiment.
+    keys = [f.metadata["key"] for f in sim_state.draws(spec)]
+    assert set(keys) <= set(INITIAL_STATE_KEYS)
+    assert [c for f in sim_state.draws(spec) for c in sim_state.columns(f)] == [
+        c for c in df.columns if c in {c for f in sim_state.draws(spec) for c in sim_state.columns(f)}]
+    env = LanderEnv(spec)
+    for _, row in df.iterrows():
+        env.reset(seed=999, options={"initial_state": sim_state.initial_state_of(row, spec)})
+        while True:
+            action, _ = controller.act(env.sim.observe(), None)
+            _, _, terminated, truncated, info = env.step(action[0].numpy())
+            if terminated or truncated:
+                break
+        assert info["outcome"] == row["outcome"]
+        assert info["time_s"] == pytest.approx(row["time_s"], abs=1e-9)
+        np.testing.assert_allclose(info["r_f"], [row[f"r_f_{ax}"] for ax in "xyz"], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(info["v_f"], [row[f"v_f_{ax}"] for ax in "xyz"], rtol=1e-9, atol=1e-9)
+
+
+def test_asteroid_episodes_record_rotation_and_mass():
+    spec = experiments.get("exp5").sim
+    df, _ = run_episodes(spec, controller_for(experiments.get("exp5")), 4, seed=2)
+    assert (df[["omega_x", "omega_y", "omega_z"]].abs().to_numpy() > 0).all()
+    mass = df["asteroid_mass_kg"].to_numpy()
+    assert (mass >= 2e10).all() and (mass <= 2e11).all()
+    mars = run_episodes(experiments.get("mars").sim, controller_for(experiments.get("mars")), 2, seed=2)[0]
+    assert "omega_x" not in mars and "asteroid_mass_kg" not in mars  # Mars files are unchanged
+
+
+def test_asteroid_draws_are_refused_where_there_is_no_asteroid():
+    with pytest.raises(ValueError, match="asteroid"):
+        LanderEnv(experiments.get("mars").sim).reset(options={"initial_state": {"omega": [0.0, 0.0, 1e-4]}})
