@@ -1,4 +1,5 @@
-"""Gymnasium environments (gnc_meta.envs): API conformance, seeding, replay, DR/DV, vector env."""
+"""Gymnasium environments (gnc_meta.envs): API conformance, seeding, replay, DR/DV, vector env
+(replaying the test episodes of every experiment: tests/test_replay.py)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ from gymnasium.utils.env_checker import check_env
 from gnc_meta import experiments
 from gnc_meta.envs import (TERMINAL_KEYS, LanderEnv, LanderVectorEnv, env_id, make_env,
                            make_vector_env, register_envs)
-from gnc_meta.evaluation import run_episodes
 from gnc_meta.guidance.drdv import DrdvController
 from gnc_meta.sim.shaping import target_velocity
 
@@ -149,25 +149,6 @@ def test_drdv_lands_nominal_mars():
     assert info["fuel_kg"] > 0
     with pytest.raises(RuntimeError):  # the episode is over
         env.step(np.zeros(3, dtype=np.float32))
-
-
-def test_single_env_replays_batched_evaluation():
-    """Episodes of run_episodes, replayed through LanderEnv from their recorded
-    initial state, end where the batched evaluation says they end."""
-    spec, n = experiments.get("exp1").sim, 3
-    controller = DrdvController(experiments.get("exp1").drdv)
-    df, _ = run_episodes(spec, controller, n, seed=11)
-    env = LanderEnv(spec)
-    for _, row in df.iterrows():
-        state = {key: [row[f"{col}_{ax}"] for ax in "xyz"]
-                 for key, col in (("r", "r0"), ("v", "v0"), ("env_accel", "env_accel"),
-                                  ("thrust_scale", "thrust_scale"), ("bias_r", "bias_r"), ("bias_v", "bias_v"))}
-        state["m"] = row["mass0_kg"]
-        _, _, _, info = drive_drdv(env, "exp1", options={"initial_state": state})
-        assert info["outcome"] == row["outcome"]
-        np.testing.assert_allclose(info["r_f"], [row[f"r_f_{ax}"] for ax in "xyz"], rtol=1e-6, atol=1e-6)
-        np.testing.assert_allclose(info["v_f"], [row[f"v_f_{ax}"] for ax in "xyz"], rtol=1e-6, atol=1e-6)
-        assert info["time_s"] == pytest.approx(row["time_s"])
 
 
 def test_vector_env_autoreset():

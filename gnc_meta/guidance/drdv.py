@@ -44,7 +44,7 @@ def smallest_positive_root(coeffs: torch.Tensor, imag_tol: float = 1e-7) -> tupl
     roots are NaN where no positive real root exists."""
     monic = coeffs[:, 1:] / coeffs[:, :1]  # (N, 4): c3..c0 over c4
     n = coeffs.shape[0]
-    companion = torch.zeros(n, 4, 4, dtype=coeffs.dtype)
+    companion = torch.zeros(n, 4, 4, dtype=coeffs.dtype, device=coeffs.device)
     companion[:, 0, :] = -monic
     companion[:, 1, 0] = 1.0
     companion[:, 2, 1] = 1.0
@@ -140,7 +140,7 @@ class DrdvController(Controller):
     def acceleration(self, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """Commanded acceleration a_c (N, 3)."""
         cfg = self.config
-        g = self.g.to(r.dtype)
+        g = self.g.to(dtype=r.dtype, device=r.device)
         t_go = time_to_go(r, v, g, cfg.t_go_min_s).unsqueeze(-1)
         a_c = -6.0 * r / t_go**2 - 4.0 * v / t_go
         return a_c - g if cfg.gravity_in_command else a_c
