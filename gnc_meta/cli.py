@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -68,12 +69,22 @@ def get_experiment(name: str):
             values[key] = float(value)
         except ValueError:
             raise UserError(f"bad value {value!r} for {key} in {name!r}; expected a number") from None
+        check_sim_option(key, values[key], f"{key} in {name!r}")
     return variant(spec, **values)
 
 
 def positive(name: str, value: int) -> int:
     if value <= 0:
         raise UserError(f"{name} must be a positive integer, got {value}")
+    return value
+
+
+MAX_SEED = 2**63 - 1  # torch generators take 64 bits; training also seeds with seed + 1,000,003
+
+
+def check_seed(value: int, name: str = "--seed") -> int:
+    if not 0 <= value <= MAX_SEED:
+        raise UserError(f"{name} must be an integer from 0 to 2^63 - 1, got {value}")
     return value
 
 
@@ -114,6 +125,7 @@ def evaluate(
     from gnc_meta.io import ensure_dir
 
     positive("--episodes", episodes)
+    check_seed(seed)
     if threads is not None:
         import torch
 
@@ -251,6 +263,7 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     if episodes is not None:
         positive("--episodes", episodes)
     positive("--threads", threads)
+    check_seed(seed)
     torch.set_num_threads(threads)
     cfg = config_for(pid, episodes, spec)
     start = time.perf_counter()
@@ -346,7 +359,11 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
     from gnc_meta import tables
     from gnc_meta.guidance.catalog import parse_policy
 
+    from gnc_meta.learning.train import check_resume_restart
+
     positive("--eval-episodes", eval_episodes)
+    check_seed(seed)
+    check_resume_restart(resume, restart)
     pid = resolve_policy(policy, steps)
     rows = [pid] if pid is not None else [parse_policy(name) for name in spec.policies]
     for row in rows:
@@ -396,6 +413,19 @@ def _with_isp(sim, isp):
     return replace(sim, vehicle=replace(sim.vehicle, isp_s=isp))
 
 
+def check_sim_option(key: str, value: float, name: str) -> float:
+    """`value` of physics option `key` (SIM_OPTIONS), or a UserError giving its range."""
+    if key == "failure_prob":
+        ok, expected = 0 <= value <= 1, "a probability from 0 to 1"
+    elif key in ("lateral_factor", "vertical_factor"):  # a failed engine keeps 1 / factor of its thrust
+        ok, expected = 1 <= value < math.inf, "a finite divisor of the failed thrust, at least 1"
+    else:
+        ok, expected = 0 < value < math.inf, "a finite positive number"
+    if not ok:  # NaN fails every comparison, so it is refused here too
+        raise UserError(f"{name} must be {expected}, got {value:g}")
+    return value
+
+
 SIM_OPTIONS = {
     "lateral_factor": lambda sim, v: _with_failure(sim, lateral_factor=v),
     "vertical_factor": lambda sim, v: _with_failure(sim, vertical_factor=v),
@@ -417,8 +447,8 @@ def _register_run(name: str, extra_options: dict):
 
     def command(policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir, **extra):
         for key, value in extra.items():
-            if value is not None and key != "failure_prob" and value <= 0:
-                raise UserError(f"--{key.replace('_', '-')} must be positive, got {value}")
+            if value is not None:
+                check_sim_option(key, value, f"--{key.replace('_', '-')}")
         spec = variant(experiments.get(name), **extra)
         run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir)
 
@@ -457,6 +487,9 @@ _register_run("exp4", {
 })
 
 
+MAX_TRAJECTORIES = 1000
+
+
 @app.command()
 @user_errors
 def plot(
@@ -468,13 +501,15 @@ def plot(
 ):
     """Write the learning curves (PNG, like the paper's figures) and sampled closed-loop
     trajectories of a policy to RESULTS_DIR/<experiment>/<policy>/."""
-    import pandas as pd
-
     from gnc_meta import evaluation, plots
     from gnc_meta.guidance.loading import load_controller
-    from gnc_meta.learning.train import CURVE_FILE
+    from gnc_meta.io import read_csv
+    from gnc_meta.learning.train import CURVE_COLUMNS, CURVE_FILE
 
     positive("--trajectories", trajectories)
+    if trajectories > MAX_TRAJECTORIES:
+        raise UserError(f"--trajectories must be at most {MAX_TRAJECTORIES} (lines in one figure), got {trajectories}")
+    check_seed(seed)
     spec = get_experiment(experiment)
     pid = resolve_policy(policy, steps)
     if pid is None:
@@ -486,7 +521,7 @@ def plot(
         if not curve_path.exists():
             raise UserError(f"no learning curve at {curve_path}; run: gnc-meta train {spec.name} "
                             + (f"--steps {pid.steps}" if pid.steps else f"--policy {pid.kind}"))
-        curve = pd.read_csv(curve_path)
+        curve = read_csv(curve_path, CURVE_COLUMNS, fix="delete it and train again with --restart")
         written.append(plots.save(plots.learning_curves(curve, f"{spec.name} {pid.label}"),
                                   out_dir / "learning_curve.png"))
     controller = load_controller(spec, pid, results_dir)

@@ -60,6 +60,21 @@ def _action_space() -> spaces.Box:
     return spaces.Box(-np.inf, np.inf, (LanderSim.act_dim,), np.float32)
 
 
+ACTION_LIMIT = 1e6  # |a| = 1 is T_max: far beyond it the thrust is norm-clipped anyway
+
+
+def _bounded_action(a: np.ndarray, spec: LanderSpec) -> np.ndarray:
+    """`a` (..., 3) with any row whose largest |component| exceeds ACTION_LIMIT scaled down
+    to it. Near 1e308, a * T_max overflows to inf and the norm clip then makes the state NaN;
+    the simulator clips the thrust to T_max anyway, so the shrunk command (same direction)
+    gives the same thrust. Pulsed thrusters (asteroid) compare each component with a
+    threshold, which scaling would change: their actions are left as they are."""
+    if spec.pulsed is not None:
+        return a
+    peak = np.abs(a).max(axis=-1, keepdims=True)
+    return a * (ACTION_LIMIT / np.maximum(peak, ACTION_LIMIT))  # a factor of exactly 1 below the limit
+
+
 def _torch_generator(np_random: np.random.Generator) -> torch.Generator:
     """A torch.Generator seeded from the env's `np_random` (gymnasium's seeding convention)."""
     seed = int(np_random.integers(0, 2**63 - 1, dtype=np.int64))
@@ -202,6 +217,7 @@ class LanderEnv(gymnasium.Env):
             raise ValueError(f"action must have shape ({LanderSim.act_dim},), got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"action must be finite, got {a}")
+        a = _bounded_action(a, self.lander_spec)
         out = self.sim.step(torch.from_numpy(a).unsqueeze(0))
         shaping, terminal = float(out.reward_shaping[0]), float(out.reward_terminal[0])
         terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
@@ -280,6 +296,7 @@ class LanderVectorEnv(VectorEnv):
             raise ValueError(f"actions must have shape ({self.num_envs}, {LanderSim.act_dim}), got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError("actions must be finite")
+        a = _bounded_action(a, self.lander_spec)
         out = self.sim.step(torch.from_numpy(a))
         done = out.done
         everyone = np.ones(self.num_envs, dtype=bool)

@@ -3,11 +3,17 @@
 Every controller is driven through the same interface (gnc_meta.guidance.base),
 and the initial conditions depend only on the seed, so every policy evaluated
 with the same seed meets exactly the same episodes.
+
+The batch draws every initial condition at once from one generator, so splitting it
+into chunks would change the episodes; instead the memory a batch needs is checked up
+front, and a batch that does not fit is refused with the largest one that would.
 """
 
 from __future__ import annotations
 
 import gzip
+import math
+import os
 import resource
 import time
 from dataclasses import dataclass
@@ -19,6 +25,7 @@ import pandas as pd
 import torch
 
 from gnc_meta import io
+from gnc_meta.errors import UserError
 from gnc_meta.guidance.base import Controller
 from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim
@@ -28,6 +35,57 @@ from gnc_meta.sim.spec import LanderSpec
 EPISODES_FILE = "episodes.csv.gz"
 SUMMARY_FILE = "summary.json"
 MANIFEST_FILE = "manifest.json"
+
+
+# Memory of one test episode, measured (peak RSS over 20,000 to 200,000 episodes): about
+# 2.2 kB of state and results, plus the stored path of the path-angle glideslope.
+BASE_BYTES_PER_EPISODE = 4_000
+PATH_BYTES_PER_STEP = 3 * 8  # one float64 position per navigation step
+
+
+class TooManyEpisodes(UserError, MemoryError):
+    pass
+
+
+class NonFiniteAction(UserError, ArithmeticError):
+    pass
+
+
+def bytes_per_episode(spec: LanderSpec) -> int:
+    if spec.reward.glideslope != "path":
+        return BASE_BYTES_PER_EPISODE
+    steps = math.ceil(spec.termination.time_limit_s / spec.integration.nav_period_s) + 2  # as LanderSim.path
+    return BASE_BYTES_PER_EPISODE + PATH_BYTES_PER_STEP * steps
+
+
+def available_memory_bytes() -> int:
+    """Memory available to a new allocation: MemAvailable on Linux, else physical memory."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(spec: LanderSpec, episodes: int) -> None:
+    """Refuse a batch that cannot fit in memory, before allocating anything."""
+    need, have = episodes * bytes_per_episode(spec), available_memory_bytes()
+    if need > have:
+        raise TooManyEpisodes(
+            f"{episodes:,} test episodes need about {need / 2**30:,.1f} GiB of memory and "
+            f"{have / 2**30:,.1f} GiB is available; use at most about {have // bytes_per_episode(spec):,} episodes")
+
+
+def checked_action(controller: Controller, action: torch.Tensor) -> torch.Tensor:
+    """A controller's action, refused if any value is NaN or infinite (NaN weights, say):
+    the simulator would carry the NaN to the end of the episode without an error."""
+    if not bool(torch.isfinite(action).all()):
+        raise NonFiniteAction(f"the {controller.name} controller commanded a NaN or infinite thrust; its "
+                              "policy file holds non-finite weights or scaler values: retrain it with gnc-meta train")
+    return action
 
 
 @dataclass
@@ -47,6 +105,7 @@ def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: 
 
     `on_step(finished)` is called after every navigation step with the number of
     episodes that finished in it (for a progress bar)."""
+    check_memory(spec, episodes)
     generator = torch.Generator().manual_seed(seed)
     sim = LanderSim(spec, episodes, generator)
     start = sim.rows.params  # the draws (gnc_meta.sim.state): never changed by `step`
@@ -61,7 +120,7 @@ def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: 
     with torch.no_grad():
         while len(sim):
             action, state = controller.act(sim.observe(), state)
-            out = sim.step(action)
+            out = sim.step(checked_action(controller, action))
             steps += len(sim)
             for name, value in out.terms.as_tensors().items() if log_terms else ():
                 terms[name][sim.rows.episode] += value
@@ -130,12 +189,13 @@ def evaluate(spec: LanderSpec, controller: Controller, episodes: int, seed: int,
 
 
 def save(result: Evaluation, out_dir: Path, config: dict) -> None:
-    """Write episodes, summary and manifest atomically under `out_dir`."""
+    """Write episodes, summary and manifest under `out_dir` as one set (io.write_set: the
+    summary, which marks a row as evaluated, goes last), holding the directory's lock."""
     io.ensure_dir(out_dir)
     # gzip.compress stores no file name or time, so the same episodes give the same bytes.
     csv_text = result.episodes.to_csv(index=False, float_format="%.6g")
-    io.atomic_write(out_dir / EPISODES_FILE, lambda p: p.write_bytes(gzip.compress(csv_text.encode(), mtime=0)))
-    io.write_json(out_dir / SUMMARY_FILE, result.summary)
+    episodes_gz = gzip.compress(csv_text.encode(), mtime=0)
+    summary_text = io.json_text(result.summary).encode()
     manifest = {
         **config,
         "code": io.code_version(),
@@ -148,13 +208,32 @@ def save(result: Evaluation, out_dir: Path, config: dict) -> None:
             "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         },
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "files": {EPISODES_FILE: io.sha256(episodes_gz), SUMMARY_FILE: io.sha256(summary_text)},
     }
-    io.write_json(out_dir / MANIFEST_FILE, manifest)
+    files = {EPISODES_FILE: episodes_gz, MANIFEST_FILE: io.json_text(manifest).encode(), SUMMARY_FILE: summary_text}
+    with io.dir_lock(out_dir):
+        io.write_set(out_dir, files, marker=SUMMARY_FILE)
+
+
+SUMMARY_STATS = ("position_m", "velocity_mps")  # what the tables read: mean / sigma / max of each
 
 
 def load_summary(out_dir: Path) -> dict | None:
+    """The saved summary of an evaluation (None if there is none); a corrupt or
+    incomplete file is a BadResultFile naming it."""
     path = out_dir / SUMMARY_FILE
-    return io.read_json(path) if path.exists() else None
+    if not path.exists():
+        return None
+    fix = "delete it and evaluate again (gnc-meta evaluate)"
+    summary = io.read_json(path, fix)
+    number = (int, float)
+    ok = isinstance(summary, dict) and isinstance(summary.get("episodes"), int) and all(
+        isinstance(summary.get(key), dict)
+        and all(isinstance(summary[key].get(s), number) for s in ("mean", "sigma", "max"))
+        for key in SUMMARY_STATS)
+    if not ok:
+        raise io.BadResultFile(f"{path} is not an evaluation summary (a number is missing); {fix}")
+    return summary
 
 
 def trajectories(spec: LanderSpec, controller: Controller, episodes: int, seed: int) -> pd.DataFrame:
@@ -179,7 +258,7 @@ def trajectories(spec: LanderSpec, controller: Controller, episodes: int, seed: 
         record(torch.full((episodes, 3), float("nan"), dtype=torch.float64))
         while len(sim):
             action, state = controller.act(sim.observe(), state)
-            out = sim.step(action)
+            out = sim.step(checked_action(controller, action))
             record(out.thrust)
             sim.remove(out.done)
             state = controller.keep(state, ~out.done)

@@ -1,23 +1,47 @@
-"""Atomic file writes and the provenance recorded next to every result."""
+"""Atomic file writes, sets of files written as a unit, a lock per results directory,
+strict JSON, and the provenance recorded next to every result.
+
+Every I/O failure becomes a UserError naming the file, so the CLI prints one line."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
+import hashlib
 import json
+import math
 import os
 import platform
 import subprocess
 import tempfile
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import gnc_meta
 from gnc_meta.errors import UserError
 
 
+TMP_SUFFIX = ".tmp"  # atomic_write's temporaries: .<name>.<random>.tmp beside the file
+
+
 class ResultsDirError(UserError, OSError):
     pass
+
+
+class ResultsDirBusy(UserError):
+    pass
+
+
+class BadResultFile(UserError, ValueError):
+    """A results file that cannot be read or does not hold what it should."""
+
+
+def _reason(exc: BaseException) -> str:
+    """Why an I/O call failed, on one line (torch's messages can run to several)."""
+    text = getattr(exc, "strerror", None) or str(exc).strip() or type(exc).__name__
+    return text.splitlines()[0]
 
 
 def ensure_dir(path: Path) -> Path:
@@ -31,20 +55,92 @@ def ensure_dir(path: Path) -> Path:
     return path
 
 
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Call write(tmp) on a temporary file beside `path`, then rename it onto
-    `path`, so a reader never sees a half-written file."""
+def _write_temporary(path: Path, write: Callable[[Path], None]) -> Path:
+    """write(tmp) on a new temporary file beside `path`; the temporary's path. On failure
+    (disk full, ...) the temporary is removed and the error names `path`."""
     ensure_dir(path.parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         write(tmp_path)
         os.chmod(tmp_path, 0o644)  # mkstemp makes 0600; results are for everyone to read
-        os.replace(tmp_path, path)
+    except (OSError, RuntimeError) as exc:  # torch.save reports a full disk as a RuntimeError
+        tmp_path.unlink(missing_ok=True)
+        raise ResultsDirError(f"cannot write {path}: {_reason(exc)}; free some disk space or "
+                              "pass --results-dir DIR") from None
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+    return tmp_path
+
+
+def _rename(tmp: Path, path: Path) -> None:
+    try:
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise ResultsDirError(f"cannot write {path}: {_reason(exc)}") from None
+
+
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Call write(tmp) on a temporary file beside `path`, then rename it onto
+    `path`, so a reader never sees a half-written file."""
+    _rename(_write_temporary(path, write), path)
+
+
+def write_set(directory: Path, files: dict[str, bytes], marker: str) -> None:
+    """Write several files of `directory` as one set. Every file is first written in full
+    to a temporary; then `marker` (the file whose presence says the set exists) is
+    removed, the others are renamed into place and `marker` comes last. A kill at any
+    point leaves either the old set, the new set, or no marker: never a mixed set."""
+    temporaries = {}
+    try:
+        for name, data in files.items():
+            temporaries[name] = _write_temporary(directory / name, lambda p, d=data: p.write_bytes(d))
+    except BaseException:
+        for tmp in temporaries.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    (directory / marker).unlink(missing_ok=True)
+    try:
+        for name in sorted(files, key=lambda n: n == marker):
+            _rename(temporaries.pop(name), directory / name)
+    finally:  # what a failed rename left (a kill leaves them to remove_stale_temporaries)
+        for tmp in temporaries.values():
+            tmp.unlink(missing_ok=True)
+
+
+def remove_stale_temporaries(directory: Path) -> None:
+    """Delete the temporaries a killed writer left in `directory` (call with its lock held)."""
+    for tmp in directory.glob(f".*{TMP_SUFFIX}"):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
+@contextlib.contextmanager
+def dir_lock(directory: Path) -> Iterator[None]:
+    """Hold the lock of one results directory, so two commands never write it at once.
+    flock on the directory itself: the kernel releases it when the process ends, even
+    by kill -9, and no lock file is left behind. Stale temporaries are removed."""
+    try:
+        fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError as exc:
+        raise ResultsDirError(f"cannot open results directory {directory}: {_reason(exc)}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ResultsDirBusy(f"{directory} is in use by another gnc-meta command; wait for it to "
+                                 "finish, or pass --results-dir DIR to write elsewhere") from None
+        remove_stale_temporaries(directory)
+        yield
     finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+        os.close(fd)  # releases the lock
+
+
+def sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
 def write_text(path: Path, text: str) -> None:
@@ -63,12 +159,49 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
+def _finite_or_null(obj: Any) -> Any:
+    """NaN and infinities as null: strict JSON has no spelling for them."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite_or_null(v) for v in obj]
+    return obj
+
+
+def json_text(data: Any) -> str:
+    """Strict JSON (never a bare NaN), indented, one trailing newline."""
+    return json.dumps(_finite_or_null(to_jsonable(data)), indent=2, sort_keys=False, allow_nan=False) + "\n"
+
+
 def write_json(path: Path, data: Any) -> None:
-    write_text(path, json.dumps(to_jsonable(data), indent=2, sort_keys=False) + "\n")
+    write_text(path, json_text(data))
 
 
-def read_json(path: Path) -> Any:
-    return json.loads(path.read_text())
+def read_json(path: Path, fix: str = "delete it and run the command that writes it again") -> Any:
+    """The JSON in `path`; a BadResultFile naming the file (and `fix`) if it cannot be read."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BadResultFile(f"cannot read {path} ({_reason(exc)}); {fix}") from None
+
+
+def read_csv(path: Path, columns: tuple[str, ...], fix: str = "delete it and run the command that writes it again"):
+    """The table in CSV file `path`, which must have `columns`; a BadResultFile naming the file otherwise."""
+    import pandas as pd
+
+    try:
+        frame = pd.read_csv(path)
+    except (OSError, UnicodeDecodeError, ValueError, EOFError) as exc:  # pandas' parser errors are ValueErrors
+        raise BadResultFile(f"cannot read {path} ({_reason(exc)}); {fix}") from None
+    missing = [c for c in columns if c not in frame]
+    if missing:
+        raise BadResultFile(f"{path} lacks column(s) {', '.join(missing)}; {fix}")
+    not_numbers = [c for c in columns if not pd.api.types.is_numeric_dtype(frame[c])]
+    if not_numbers:
+        raise BadResultFile(f"{path} has values that are not numbers in column(s) {', '.join(not_numbers)}; {fix}")
+    return frame
 
 
 def code_version() -> dict[str, Any]:

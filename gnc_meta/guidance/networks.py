@@ -176,5 +176,6 @@ def load_policy(path: Path, device: torch.device | str | None = None) -> Learned
         scaler.load_state_dict(payload["scaler"])
         contract = PolicyContract.from_payload(payload, input_size=policy.trunk.l1.in_features)
     except Exception as exc:  # a corrupt or mismatched file is a user-facing problem
-        raise UserError(f"cannot load policy {path}: {exc}; retrain it with gnc-meta train") from None
+        reason = " ".join(str(exc).split())  # torch's state-dict errors run over several lines
+        raise UserError(f"cannot load policy {path}: {reason}; retrain it with gnc-meta train") from None
     return LearnedPolicy(policy.to(device), scaler.to(device), pid, contract)

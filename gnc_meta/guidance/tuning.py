@@ -77,4 +77,9 @@ def tuned_config(spec: ExperimentSpec, results_dir: Path) -> DrdvConfig:
     path = tuning_path(results_dir, spec.name)
     if spec.drdv is None or not path.exists():
         return spec.drdv
-    return with_gravity(spec.drdv, io.read_json(path)["best_gravity_mps2"])
+    fix = f"delete it and tune again: gnc-meta tune-drdv {spec.name}"
+    record = io.read_json(path, fix)
+    g = record.get("best_gravity_mps2") if isinstance(record, dict) else None
+    if not isinstance(g, (int, float)) or not 0 < g < math.inf:
+        raise io.BadResultFile(f"{path} holds no positive best_gravity_mps2; {fix}")
+    return with_gravity(spec.drdv, g)

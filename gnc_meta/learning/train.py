@@ -2,7 +2,10 @@
 
 Files under results/<experiment>/<policy>/:
   checkpoint.pt       everything needed to resume (weights, optimisers, scaler,
-                      servo, RNG states, update count, learning curve)
+                      servo, RNG states, update count, learning curve), always a
+                      state between whole updates: written every `checkpoint_every`
+                      updates, at least every CHECKPOINT_INTERVAL_S, on Ctrl-C / SIGTERM
+                      (after the update in progress) and at the end
   policy.pt           the trained policy alone (what `evaluate` loads)
   learning_curve.csv  one row per update
   train_manifest.json configuration, seed, code version, timings
@@ -10,10 +13,13 @@ Files under results/<experiment>/<policy>/:
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import pandas as pd
 import torch
@@ -32,6 +38,8 @@ from gnc_meta.sim.spec import upgrade_spec_json
 CHECKPOINT_FILE = "checkpoint.pt"
 CURVE_FILE = "learning_curve.csv"
 TRAIN_MANIFEST_FILE = "train_manifest.json"
+CURVE_COLUMNS = ("update", "episodes", "r_mean", "r_sigma", "r_max", "v_mean", "v_sigma", "v_max")  # in every curve
+CHECKPOINT_INTERVAL_S = 60.0  # at most this long between checkpoints: what a kill can lose
 
 
 class CheckpointError(UserError):
@@ -89,10 +97,58 @@ def _same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
     return core(saved) == core(identity)
 
 
+def _nothing_to_resume(ckpt_path: Path) -> CheckpointError:
+    return CheckpointError(f"nothing to resume: no checkpoint at {ckpt_path}; run without --resume")
+
+
+def check_resume_restart(resume: bool, restart: bool) -> None:
+    if resume and restart:
+        raise UserError("--resume continues the last checkpoint and --restart discards it; pass only one of them")
+
+
+@contextlib.contextmanager
+def _stop_between_updates() -> Iterator[list[int]]:
+    """Note Ctrl-C (SIGINT) and SIGTERM instead of raising them, so that training stops at
+    the end of the current update and its checkpoint never holds half an update. A second
+    Ctrl-C stops at once (the last checkpoint stays as it was). Signals can only be caught
+    on the main thread; elsewhere this does nothing."""
+    requested: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield requested
+        return
+
+    def note(signum, frame):
+        requested.append(signum)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in previous:
+        signal.signal(sig, note)
+    try:
+        yield requested
+    finally:
+        for sig, handler in previous.items():
+            if handler is not None:  # None: a handler not set from Python, nothing to restore
+                signal.signal(sig, handler)
+
+
 def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, results_dir: Path,
           resume: bool = False, restart: bool = False,
           on_update: Callable[[dict], None] | None = None) -> TrainResult:
-    out_dir = io.ensure_dir(layout.seed_dir(results_dir, spec.name, policy.name, seed))
+    """Train (or resume, or skip a finished identical training), holding the lock of the
+    policy's results directory throughout."""
+    check_resume_restart(resume, restart)
+    out_dir = layout.seed_dir(results_dir, spec.name, policy.name, seed)
+    ckpt_path = out_dir / CHECKPOINT_FILE
+    if resume and not ckpt_path.exists():  # checked before any directory is made
+        raise _nothing_to_resume(ckpt_path)
+    io.ensure_dir(out_dir)
+    with io.dir_lock(out_dir):
+        return _train(spec, policy, cfg, seed, out_dir, resume, restart, on_update)
+
+
+def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, out_dir: Path,
+           resume: bool, restart: bool, on_update: Callable[[dict], None] | None) -> TrainResult:
     ckpt_path = out_dir / CHECKPOINT_FILE
     identity = _identity(spec, policy, cfg, seed)
     make_sim = lander_factory(spec.training_sim)
@@ -108,7 +164,7 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
 
     existing = load_checkpoint(ckpt_path) if ckpt_path.exists() and not restart else None
     if resume and existing is None:
-        raise CheckpointError(f"nothing to resume: no checkpoint at {ckpt_path}; run without --resume")
+        raise _nothing_to_resume(ckpt_path)
     if existing is not None:
         if existing["finished"] and _same_run(existing["identity"], identity, ignore_budget=False):
             return TrainResult(out_dir, existing["update"], existing["update"] * cfg.episodes_per_update,
@@ -128,8 +184,10 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
     T = cfg.unroll_steps if cfg.recurrent else 1
     code = io.code_version()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
+    last_save = time.monotonic()
 
     def save_checkpoint(finished: bool) -> None:
+        nonlocal last_save
         wall = wall_before + time.perf_counter() - t0
         state = {"format": "gnc-meta-checkpoint-1", "identity": identity, "ppo": ppo.state_dict(),
                  "sim_gen": sim_gen.get_state(), "action_gen": action_gen.get_state(),
@@ -137,41 +195,58 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
         io.atomic_write(ckpt_path, lambda p: torch.save(state, p))
         frame = pd.DataFrame(curve)
         io.atomic_write(out_dir / CURVE_FILE, lambda p: frame.to_csv(p, index=False, float_format="%.6g"))
+        last_save = time.monotonic()
 
-    if update == 0:
-        # Warm-up: one rollout of the initial policy fills the observation scaler.
-        _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T)
-        ppo.scaler.update(raw)
-
-    try:
-        while update < cfg.updates:
-            t_update = time.perf_counter()
-            rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
-                                   sim_gen, action_gen, T)
-            ppo.scaler.update(raw)
-            stats = ppo.update(rollout)
-            update += 1
-            r_f, v_f = rollout.stats.r_f, rollout.stats.v_f
-            ret = (rollout.reward_shaping + rollout.reward_terminal).sum(0)
-            row = {
-                "update": update, "episodes": update * cfg.episodes_per_update,
-                "r_mean": float(r_f.mean()), "r_sigma": float(r_f.std()), "r_max": float(r_f.max()),
-                "v_mean": float(v_f.mean()), "v_sigma": float(v_f.std()), "v_max": float(v_f.max()),
-                "success_rate": float(rollout.stats.success.float().mean()),
-                "return_mean": float(ret.mean()), "kl": stats.kl, "clip": stats.clip,
-                "lr_multiplier": stats.lr_multiplier, "policy_epochs": stats.policy_epochs,
-                "value_loss": stats.value_loss, "explained_variance": stats.explained_variance,
-                "policy_std": float((0.5 * ppo.policy.log_var.detach()).exp().mean()),
-                "env_steps": rollout.steps, "update_s": time.perf_counter() - t_update,
-            }
-            curve.append(row)
-            if on_update is not None:
-                on_update(row)
-            if update % cfg.checkpoint_every == 0 and update < cfg.updates:
+    # Only a state between whole updates may be checkpointed: `whole` is False while an
+    # update (or the warm-up) is half applied.
+    whole = True
+    with _stop_between_updates() as stop:
+        try:
+            if existing is None:
+                # Warm-up: one rollout of the initial policy fills the observation scaler.
+                # (A checkpoint at update 0 was saved after it: a resumed run skips it.)
+                whole = False
+                _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T)
+                ppo.scaler.update(raw)
+                whole = True
+            while update < cfg.updates and not stop:
+                whole = False
+                t_update = time.perf_counter()
+                rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
+                                       sim_gen, action_gen, T)
+                ppo.scaler.update(raw)
+                stats = ppo.update(rollout)
+                update += 1
+                r_f, v_f = rollout.stats.r_f, rollout.stats.v_f
+                ret = (rollout.reward_shaping + rollout.reward_terminal).sum(0)
+                row = {
+                    "update": update, "episodes": update * cfg.episodes_per_update,
+                    "r_mean": float(r_f.mean()), "r_sigma": float(r_f.std()), "r_max": float(r_f.max()),
+                    "v_mean": float(v_f.mean()), "v_sigma": float(v_f.std()), "v_max": float(v_f.max()),
+                    "success_rate": float(rollout.stats.success.float().mean()),
+                    "return_mean": float(ret.mean()), "kl": stats.kl, "clip": stats.clip,
+                    "lr_multiplier": stats.lr_multiplier, "policy_epochs": stats.policy_epochs,
+                    "value_loss": stats.value_loss, "explained_variance": stats.explained_variance,
+                    "policy_std": float((0.5 * ppo.policy.log_var.detach()).exp().mean()),
+                    "env_steps": rollout.steps, "update_s": time.perf_counter() - t_update,
+                }
+                curve.append(row)
+                whole = True
+                if on_update is not None:
+                    on_update(row)
+                # Every checkpoint_every updates and at least every CHECKPOINT_INTERVAL_S, so
+                # a kill loses at most about a minute; the last update saves below.
+                due = (update % cfg.checkpoint_every == 0
+                       or time.monotonic() - last_save >= CHECKPOINT_INTERVAL_S)
+                if due and update < cfg.updates:
+                    save_checkpoint(finished=False)
+        except KeyboardInterrupt:  # a second Ctrl-C, or one raised by on_update
+            if whole:
                 save_checkpoint(finished=False)
-    except KeyboardInterrupt:
-        save_checkpoint(finished=False)
-        raise
+            raise
+        if update < cfg.updates:  # stopped by a signal, between two updates
+            save_checkpoint(finished=False)
+            raise KeyboardInterrupt
 
     save_checkpoint(finished=True)
     wall = wall_before + time.perf_counter() - t0
@@ -187,4 +262,3 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     })
     return TrainResult(out_dir, update, update * cfg.episodes_per_update, wall, False, frame)
-
