@@ -134,14 +134,14 @@ class LanderSim:
             omega = ast.rotation_radps.sample(n, g, dt)
             env_accel = env_accel + ast.srp_mps2.sample(n, g, dt)
             asteroid_mass = ast.mass_kg.sample(n, g, dt)[:, 0]
-        return state_mod.derive(EpisodeParams(r0=r, v0=v, env_accel=env_accel, thrust_scale=scale, bias_r=bias_r,
-                                         bias_v=bias_v, omega=omega, mass0=m, asteroid_mass_kg=asteroid_mass), spec)
+        params = EpisodeParams(r0=r, v0=v, env_accel=env_accel, thrust_scale=scale, bias_r=bias_r, bias_v=bias_v,
+                               omega=omega, mass0=m, asteroid_mass_kg=asteroid_mass)
+        return state_mod.derive(params, spec)
 
     def start_rows(self, params: EpisodeParams, first_episode: int = 0) -> Rows:
         """Rows for episodes starting with `params` (moved to the simulator's device)."""
-        params = state_mod.select(params, slice(None))  # a shallow copy to move
-        for f in dataclasses.fields(params):
-            setattr(params, f.name, getattr(params, f.name).to(self.device))
+        params = dataclasses.replace(params, **{f.name: getattr(params, f.name).to(self.device)
+                                                for f in dataclasses.fields(params)})
         n = params.mass0.shape[0]
         return Rows(episode=torch.arange(first_episode, first_episode + n, device=self.device),
                     state=LanderState.initial(params), params=params)
