@@ -1,6 +1,10 @@
 """Batched 3-DOF lander simulator (paper: 'Mars Landing Environment').
 
-`LanderSim` holds the episodes still running as rows of tensors (batch first).
+`LanderSim` holds the episodes still running as rows of tensors (batch first):
+each row's `LanderState` (what evolves) and `EpisodeParams` (what the episode drew,
+gnc_meta.sim.state). The observation comes from the spec's observer
+(gnc_meta.sim.observation), the reward and the end of an episode from named terms
+(gnc_meta.sim.reward).
 `step(action)` advances every row by one navigation period; the caller then
 either `remove`s finished rows (evaluation, training: finished episodes cost
 nothing more) or `reset_rows` them (vector env autoreset).
