@@ -62,7 +62,8 @@ def test_two_streams_scaled_by_one_minus_gamma():
     cfg = TrainConfig()
     L, E = 4, 1
     mask = torch.ones(L, E, dtype=torch.bool)
-    rollout = ppo.Rollout(obs=torch.zeros(L, E, 5), action=torch.zeros(L, E, 3), logp=torch.zeros(L, E),
+    rollout = ppo.Rollout(obs=torch.zeros(L, E, 5), raw_obs=torch.zeros(L, E, 5, dtype=torch.float64),
+                          action=torch.zeros(L, E, 3), logp=torch.zeros(L, E),
                           reward_shaping=torch.ones(L, E), reward_terminal=torch.tensor([[0.], [0.], [0.], [10.]]),
                           mask=mask, h_policy=None, stats={})
     target = ppo.value_targets(rollout, cfg)
@@ -155,6 +156,29 @@ def _train_cue(recurrent: bool, updates: int = 60) -> float:
             mean, h = agent.policy(agent.scaler(sim.observe().vector).unsqueeze(1), h)
             out = sim.step(mean[:, 0])
     return float(out.reward_terminal.mean())
+
+
+@pytest.mark.parametrize("recurrent", [False, True], ids=["mlp", "gru"])
+def test_rescale_before_update(recurrent):
+    """With the scaler the rollout saw, rescaling changes nothing (the recomputed old
+    log-probabilities equal the rollout's to float error, so the update matches); with the
+    scaler updated by the rollout, the fit sees the rescaled observations."""
+    def one_update(rescale: bool, refit_scaler: bool):
+        torch.manual_seed(0)
+        agent = PPO(2, 1, TrainConfig(recurrent=recurrent, unroll_steps=CueRecall.length,
+                                      rescale_before_update=rescale))
+        sim_gen, act_gen = torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)
+        _, raw = collect(CueRecall, agent.policy, agent.scaler, 30, sim_gen, act_gen, CueRecall.length)
+        agent.scaler.update(raw)
+        rollout, raw = collect(CueRecall, agent.policy, agent.scaler, 30, sim_gen, act_gen, CueRecall.length)
+        if refit_scaler:
+            agent.scaler.update(raw + 1.0)  # a visibly different scaler
+        agent.update(rollout)
+        return torch.cat([p.detach().flatten() for p in agent.policy.parameters()])
+
+    plain = one_update(False, False)
+    assert torch.allclose(one_update(True, False), plain, atol=1e-5)
+    assert not torch.allclose(one_update(True, True), one_update(False, True), atol=1e-4)
 
 
 def test_memory_task_gru_beats_mlp():

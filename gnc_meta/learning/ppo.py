@@ -9,7 +9,7 @@ a mask of the steps each episode actually took.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import torch
@@ -65,6 +65,11 @@ class TrainConfig:
     The authors store the log-variance as a k-row matrix summed over its rows,
     k = floor(10 * h3 / 48) = 6 for every network of the paper (h3 = 10 * act_dim = 30);
     each row takes the same Adam step, so the sum moves k times the policy rate (REFERENCE)."""
+    rescale_before_update: bool = False
+    """Fit each update on the rollout's observations rescaled by the scaler that the rollout
+    just updated, with the old log-probabilities recomputed on them (the authors' code, per
+    issue 9; not yet tried here at full budget). False: fit on the observations as the policy
+    saw them."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
@@ -84,6 +89,7 @@ class Rollout:
     """Time-major buffers (L, E, ...); L padded to a multiple of the unroll length."""
 
     obs: torch.Tensor  # (L, E, obs_dim) scaled observations the policy saw
+    raw_obs: torch.Tensor  # (L, E, obs_dim) float64, the same before scaling
     action: torch.Tensor  # (L, E, act_dim)
     logp: torch.Tensor  # (L, E)
     reward_shaping: torch.Tensor  # (L, E)
@@ -127,7 +133,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
     recurrent = policy.trunk.recurrent
     h = torch.zeros(1, episodes, policy.trunk.hidden_size, device=device) if recurrent else None
     std = (0.5 * policy.log_var.detach()).exp()
-    obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l, raw_l = [], [], [], [], [], [], [], []
+    obs_l, raw_obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l, raw_l = [], [], [], [], [], [], [], [], []
     r_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
     v_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
     success = torch.zeros(episodes, dtype=torch.bool, device=device)
@@ -145,6 +151,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
             action = mean + std * torch.randn(mean.shape, generator=action_gen).to(device)
             out = sim.step(action)
             raw_l.append(raw[alive])
+            raw_obs_l.append(raw)
             obs_l.append(x)
             act_l.append(action)
             logp_l.append(policy.log_prob(mean, action))
@@ -168,7 +175,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
         return t
 
     rollout = Rollout(
-        obs=stack(obs_l), action=stack(act_l), logp=stack(logp_l),
+        obs=stack(obs_l), raw_obs=stack(raw_obs_l), action=stack(act_l), logp=stack(logp_l),
         reward_shaping=stack(rs_l), reward_terminal=stack(rt_l),
         mask=stack(mask_l).bool(), h_policy=stack(h_l) if recurrent else None,
         stats=EpisodeStats(r_f=r_f.norm(dim=-1), v_f=v_f.norm(dim=-1), success=success),
@@ -305,6 +312,9 @@ class PPO:
 
     def update(self, rollout: Rollout) -> UpdateStats:
         cfg = self.cfg
+        if cfg.rescale_before_update:
+            obs = self.scaler(rollout.raw_obs) * rollout.mask.unsqueeze(-1)
+            rollout = replace(rollout, obs=obs.to(rollout.obs.device))
         data = self._chunks(rollout)
         h_v = data.h_v
         mask, n = data.mask, data.mask.sum()
@@ -325,6 +335,8 @@ class PPO:
             mean, _ = self.policy(data.obs, data.h_pi)
             logp = self.policy.log_prob(mean, data.action)
             # KL of the policy as it stands (after `epoch` steps): one forward serves both.
+            if epoch == 0 and cfg.rescale_before_update:
+                data.logp = logp.detach()  # the unchanged policy on the rescaled observations
             kl = float(0.5 * (((logp.detach() - data.logp) ** 2) * mask).sum() / n)
             if epoch == cfg.policy_epochs or kl > cfg.kl_early_stop * cfg.kl_target:
                 break
