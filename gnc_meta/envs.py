@@ -4,21 +4,29 @@
 * `LanderVectorEnv(spec, num_envs)`: `num_envs` episodes as the rows of ONE
   batched `LanderSim`, with same-step autoreset.
 
-Both speak the paper's interface: the action is the commanded thrust divided by
-T_max (the simulator clips its norm to [T_min, T_max], so the action space is
-unbounded), and the observation is the paper's feature vector
-`[v - v_targ (3), z, t_go]` (`LanderSim.observe().vector`), as float32. The
-simulator itself runs in float64. The reward is the sum of the two streams of
+Both speak the paper's interface. The action is the commanded thrust divided by
+T_max, declared as Box(-1, 1, (3,)): on Mars the thrust a * T_max is norm-clipped to
+[T_min, T_max], so the unit box (which holds the unit ball) reaches every feasible
+thrust; the asteroid's pulsed thrusters fire per axis at |a_i| > 1/3. Any finite
+action is still accepted and means what it always did (a larger command is
+norm-clipped by the simulator, DR/DV's often are), so nothing is clipped here;
+Stable-Baselines3 clips its own policies' actions to the box. The observation is the
+spec's feature vector (`LanderSim.observe().vector`), as float32: the paper's
+`[v - v_targ (3), z, t_go]`, with t_go >= 0 and the rest unbounded (velocity and
+altitude have no physical limit before an episode ends; see `observation_space`).
+The simulator itself runs in float64. The reward is the sum of the two streams of
 `StepOutput` (dense shaping + landing bonus); both are also in `info`.
 
 Every experiment of `gnc_meta.experiments.REGISTRY` is registered as
-`gnc_meta/<Name>-v0` (mars -> gnc_meta/Mars-v0, exp1 -> gnc_meta/Exp1-v0) when
-this module is imported; `gymnasium.make("gnc_meta/Exp1-v0")` gives the test
-environment of the experiment and `gymnasium.make("gnc_meta/Exp1-v0",
-train=True)` its training environment. `gymnasium.make_vec("gnc_meta/Exp1-v0",
-num_envs=n)` builds a `LanderVectorEnv` (the registered vector entry point).
-Without importing gnc_meta.envs first, use the module-qualified id
-`gymnasium.make("gnc_meta.envs:gnc_meta/Exp1-v0")`.
+`gnc_meta/<Name>-v0` (mars -> gnc_meta/Mars-v0, exp1 -> gnc_meta/Exp1-v0) on
+`import gnc_meta` (`gymnasium.register_envs(gnc_meta)` keeps that import from looking
+unused); `gymnasium.make("gnc_meta/Exp1-v0")` gives the test environment of the
+experiment and `gymnasium.make("gnc_meta/Exp1-v0", train=True)` its training
+environment. `gymnasium.make_vec("gnc_meta/Exp1-v0", num_envs=n,
+vectorization_mode="vector_entry_point")` builds a `LanderVectorEnv` (the registered
+vector entry point, also the default mode). `render_mode="rgb_array"` (and "human",
+in a matplotlib window, when there is a display) draws the trajectory so far
+(gnc_meta.rendering).
 
 Terminal statistics (the `info` of the last step of an episode) use the column
 names of `gnc_meta.evaluation.run_episodes`: r_f, v_f (3-vectors), r_f_norm_m,
@@ -37,8 +45,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from gnc_meta import experiments
+from gnc_meta.rendering import FrameDrawer, HumanWindow
 from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim, Observation, Rows, StepOutput
+from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures
 from gnc_meta.sim.spec import LanderSpec
 
 # initial_state keys -> shape of one episode's value ((): scalar): the per-episode draws
@@ -51,13 +61,26 @@ TERMINAL_KEYS = ("r_f", "v_f", "r_f_norm_m", "v_f_norm_mps", "fuel_kg", "glidesl
 
 
 def _observation_space(spec: LanderSpec) -> spaces.Box:
-    return spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float32)
+    """Bounds that physics gives, infinite where it gives none: t_go = |r| / |v| >= 0 and an
+    altimeter's slant ranges lie in [0, max_range_m]; velocities (v - v_targ, Doppler) and
+    the altitude z have no limit before an episode ends (a diverging lander keeps
+    accelerating until the divergence test stops it). A sensor this does not know gets
+    infinite bounds."""
+    low = np.full(spec.obs_dim, -np.inf, dtype=np.float32)
+    high = np.full(spec.obs_dim, np.inf, dtype=np.float32)
+    sensor = spec.observation
+    if isinstance(sensor, StateFeatures):
+        low[-1] = 0.0  # t_go, the last feature
+    elif isinstance(sensor, AltimeterSpec):
+        k = sensor.beams.beams  # [ranges (K), Doppler (K)]
+        low[:k], high[:k] = 0.0, sensor.max_range_m
+    return spaces.Box(low, high, (spec.obs_dim,), np.float32)
 
 
 def _action_space() -> spaces.Box:
-    # Unbounded: the simulator norm-clips thrust to [T_min, T_max]; DR/DV's
-    # commands routinely exceed |a| = 1 and must reach the simulator unchanged.
-    return spaces.Box(-np.inf, np.inf, (LanderSim.act_dim,), np.float32)
+    # The unit box reaches every feasible thrust (see the module docstring); larger finite
+    # commands are still accepted, with the simulator's norm clip, as DR/DV needs.
+    return spaces.Box(-1.0, 1.0, (LanderSim.act_dim,), np.float32)
 
 
 ACTION_LIMIT = 1e6  # |a| = 1 is T_max: far beyond it the thrust is norm-clipped anyway
@@ -161,9 +184,15 @@ def _terminal_info(sim: LanderSim, out: StepOutput, mask: torch.Tensor) -> dict[
 class LanderEnv(gymnasium.Env):
     """One landing episode of `spec` (a `LanderSpec`) per reset.
 
-    Observation: float32 (5,) `[v - v_targ, z, t_go]`. Action: (3,) thrust / T_max,
-    unbounded (the simulator norm-clips). Reward: reward_shaping + reward_terminal.
+    Observation: float32 (5,) `[v - v_targ, z, t_go]` (asteroid: (4,), without z).
+    Action: (3,) thrust / T_max in Box(-1, 1); any finite action is accepted, with the
+    simulator's norm clip (module docstring). Reward: reward_shaping + reward_terminal.
     terminated: touchdown (z < 0); truncated: time limit or divergence.
+
+    `render_mode="rgb_array"`: `render()` returns a (320, 640, 3) uint8 frame of the
+    trajectory so far (side and top views, target, thrust vector); "human" shows the
+    same frames in a matplotlib window after every reset and step (with no display it
+    warns and shows nothing). One frame per navigation step, at `render_fps`.
 
     `reset(seed, options={"initial_state": {...}})` replays a chosen initial
     condition; keys r (3), v (3), m (scalar), env_accel (3; a_env + gravity),
@@ -176,19 +205,26 @@ class LanderEnv(gymnasium.Env):
     and the episode's draws `env.unwrapped.sim.rows.params`.
     """
 
-    metadata = {"render_modes": []}
+    # 5 frames per second: real time on Mars (0.2 s navigation period), sped up on the asteroid.
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 5}
 
     def __init__(self, spec: LanderSpec, render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"LanderEnv has no render modes, got render_mode={render_mode!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
         super().__init__()
         # `self.spec` is gymnasium's EnvSpec (set by gymnasium.make); keep ours apart.
         self.lander_spec = spec
         self.observation_space = _observation_space(spec)
         self.action_space = _action_space()
-        self.render_mode = None
+        self.render_mode = render_mode
         self.sim: LanderSim | None = None
         self._done = True
+        # What render() draws: positions so far [m] and the last thrust [N] (rendering only).
+        self._path: list[np.ndarray] = []
+        self._thrust: np.ndarray | None = None
+        self._drawer = FrameDrawer() if render_mode else None
+        self._window = HumanWindow(self.metadata["render_fps"]) if render_mode == "human" else None
 
     def _obs(self) -> np.ndarray:
         return self.sim.observe().vector[0].to(torch.float32).numpy()
@@ -207,7 +243,42 @@ class LanderEnv(gymnasium.Env):
             apply_initial_state(sim.rows, state, self.lander_spec)
         self.sim = sim
         self._done = False
+        if self.render_mode:
+            self._path, self._thrust = [self._position()], None
+            self._show()
         return self._obs(), {}
+
+    def _position(self) -> np.ndarray:
+        return self.sim.rows.state.r[0].numpy().copy()
+
+    def _frame(self) -> np.ndarray:
+        st = self.sim.rows.state
+        title = (f"{self.spec.id if self.spec else 'gnc-meta lander'}   t = {float(st.t[0]):.1f} s   "
+                 f"|r| = {float(st.r[0].norm()):.1f} m   |v| = {float(st.v[0].norm()):.2f} m/s   "
+                 f"m = {float(st.m[0]):.1f} kg")
+        thrust_max = self.lander_spec.action_scale_n * (3 ** 0.5 if self.lander_spec.pulsed else 1.0)
+        return self._drawer.draw(np.stack(self._path), self._thrust, thrust_max, title)
+
+    def _show(self) -> None:
+        if self._window is not None:
+            self._window.show(self._frame())
+
+    def render(self):
+        """rgb_array: the current frame, (H, W, 3) uint8; human: None (frames are shown by
+        reset and step); no render_mode: None with a warning, as gymnasium's envs do."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; "
+                                  "create the env with render_mode='rgb_array' or 'human'")
+            return None
+        if self.sim is None:
+            raise RuntimeError("call reset() before render()")
+        if self.render_mode == "rgb_array":
+            return self._frame()
+        return None
+
+    def close(self):
+        if self._window is not None:
+            self._window.close()
 
     def step(self, action):
         if self.sim is None or self._done:
@@ -219,6 +290,10 @@ class LanderEnv(gymnasium.Env):
             raise ValueError(f"action must be finite, got {a}")
         a = _bounded_action(a, self.lander_spec)
         out = self.sim.step(torch.from_numpy(a).unsqueeze(0))
+        if self.render_mode:
+            self._path.append(self._position())
+            self._thrust = out.thrust[0].numpy().copy()
+            self._show()
         shaping, terminal = float(out.reward_shaping[0]), float(out.reward_terminal[0])
         terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
         info: dict[str, Any] = {"reward_shaping": shaping, "reward_terminal": terminal}
@@ -241,7 +316,9 @@ class LanderEnv(gymnasium.Env):
 class LanderVectorEnv(VectorEnv):
     """`num_envs` episodes of `spec` as the rows of one batched `LanderSim`.
 
-    Autoreset is SAME_STEP: when rows finish, `step` returns the new episodes'
+    Spaces: `single_action_space` Box(-1, 1, (3,)) and `single_observation_space` as
+    `LanderEnv`'s, batched. Autoreset is Gymnasium 1.x's AutoresetMode.SAME_STEP
+    (`metadata["autoreset_mode"]`): when rows finish, `step` returns the new episodes'
     first observations in their place and, for the finished rows only,
 
     * `infos["final_obs"]`: object array (num_envs,), the last observation
@@ -264,7 +341,8 @@ class LanderVectorEnv(VectorEnv):
 
     def __init__(self, spec: LanderSpec, num_envs: int, render_mode: str | None = None):
         if render_mode is not None:
-            raise ValueError(f"LanderVectorEnv has no render modes, got render_mode={render_mode!r}")
+            raise ValueError(f"LanderVectorEnv has no render modes, got render_mode={render_mode!r}; render one "
+                             "episode with gymnasium.make(..., render_mode='rgb_array')")
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.lander_spec = spec

@@ -35,16 +35,19 @@ def drive_drdv(env: gym.Env, experiment: str, **reset_kwargs):
             return steps, terminated, truncated, info
 
 
-@pytest.mark.parametrize("experiment", ["exp1", "mars"])
+@pytest.mark.parametrize("experiment", ["exp1", "mars", "exp5"])
 def test_check_env(experiment):
+    """check_env passes; its only warnings are the observation's infinite bounds (velocity
+    and altitude have no physical limit) and human rendering without a display."""
     env = gym.make(env_id(experiment))
-    with warnings.catch_warnings():
-        # The spaces are unbounded on purpose (the simulator norm-clips the thrust).
-        warnings.filterwarnings("ignore", message=".*(infinity|symmetric and normalized).*")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         check_env(env.unwrapped)
-        # and built directly, without gymnasium.make (hence without an EnvSpec)
-        warnings.filterwarnings("ignore", message=".*not having a spec.*")
-        check_env(LanderEnv(experiments.get(experiment).sim))
+        check_env(LanderEnv(experiments.get(experiment).sim))  # without gymnasium.make (no EnvSpec)
+    messages = [str(w.message) for w in caught]
+    assert not [m for m in messages if "action space" in m], messages
+    expected = ("Box observation space m", "needs a display", "not having a spec")
+    assert all(any(e in m for e in expected) for m in messages), messages
 
 
 def test_registration():
