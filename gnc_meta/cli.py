@@ -123,6 +123,7 @@ def evaluate(
     from gnc_meta.guidance.catalog import parse_policy
     from gnc_meta.guidance.loading import available_policies, load_controller, trained_seeds
     from gnc_meta.io import ensure_dir
+    from gnc_meta.shapes import check_surfaces
 
     positive("--episodes", episodes)
     check_seed(seed)
@@ -136,6 +137,8 @@ def evaluate(
     jobs = []
     for spec in specs:
         names = [p.name for p in chosen] if chosen else available_policies(spec, results_dir)
+        if names:
+            check_surfaces(spec)  # a bad shape model is refused before anything is written
         for name in names:
             pid = parse_policy(name)
             # Every training seed of the row, on the same test episodes; loaded up front,
@@ -213,6 +216,10 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
         console.print(rich_table)
     console.print(f"[dim]within the landing limits (bonus earned):[/] {tables.within_limits(built[0])}",
                   highlight=False)
+    heights = tables.touchdown_heights(built[0])
+    if heights:
+        console.print(f"[dim]touchdown height above the shape model (m), mean / σ / min / max:[/] {heights}",
+                      highlight=False)
     for note in tables.not_landed_notes(built[0]):
         console.print(f"[yellow]note[/] {note}", highlight=False)
     if latex:
@@ -259,11 +266,13 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     import torch
 
     from gnc_meta.learning.train import config_for, train
+    from gnc_meta.shapes import check_surfaces
 
     if episodes is not None:
         positive("--episodes", episodes)
     positive("--threads", threads)
     check_seed(seed)
+    check_surfaces(spec)  # a bad shape model is refused before a results directory is made
     torch.set_num_threads(threads)
     cfg = config_for(pid, episodes, spec)
     start = time.perf_counter()
@@ -564,6 +573,8 @@ def tune_drdv(
     write_json(path, record)
     console.print(f"best nominal |g| = {record['best_gravity_mps2']:.5f} m/s^2 -> {path}")
 
+
+from gnc_meta import cli_exp6  # noqa: E402,F401  (experiment 6: shape import, run exp6 ...)
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(app())

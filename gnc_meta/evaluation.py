@@ -31,10 +31,14 @@ from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim
 from gnc_meta.sim.reward import TERM_NAMES
 from gnc_meta.sim.spec import LanderSpec
+from gnc_meta.sim.surfaces import height_above_surface
 
 EPISODES_FILE = "episodes.csv.gz"
 SUMMARY_FILE = "summary.json"
 MANIFEST_FILE = "manifest.json"
+# Where the observed surface reports it (a shape model): the terminal position's height above
+# the real surface on its vertical, beside |r_f| (touchdown is z < 0, the plane through the target).
+TOUCHDOWN_HEIGHT = "touchdown_height_m"
 
 
 # Memory of one test episode, measured (peak RSS over 20,000 to 200,000 episodes): about
@@ -147,6 +151,9 @@ def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: 
         for i, name in enumerate(names):
             table[name] = arr[:, i]
     table["r_f_norm_m"] = final["r_f"].norm(dim=-1).numpy()
+    heights = height_above_surface(spec.observation, final["r_f"])  # exp6: above the shape model
+    if heights is not None:
+        table[TOUCHDOWN_HEIGHT] = heights.numpy()
     table["v_f_norm_mps"] = final["v_f"].norm(dim=-1).numpy()
     for f in draws:
         if not f.metadata["shape"]:
@@ -175,6 +182,8 @@ def summarize(df: pd.DataFrame) -> dict:
         "fuel_kg": stat(df["fuel_kg"].to_numpy()),
         "glideslope_deg": stat(df["glideslope_deg"].to_numpy()),
         "time_s": stat(df["time_s"].to_numpy()),
+        **({TOUCHDOWN_HEIGHT: stat(df[TOUCHDOWN_HEIGHT].dropna().to_numpy())}
+           if TOUCHDOWN_HEIGHT in df and df[TOUCHDOWN_HEIGHT].notna().any() else {}),
         "success_rate": float(df["success"].mean()),
         "outcomes": {name: int(outcomes.get(name, 0)) for name in OUTCOME_NAMES.values() if name != "running"},
     }

@@ -221,7 +221,7 @@ def code_version() -> dict[str, Any]:
 
 def environment() -> dict[str, Any]:
     versions = {}
-    for pkg in ("torch", "numpy", "pandas", "gymnasium", "typer", "rich"):
+    for pkg in ("torch", "numpy", "pandas", "gymnasium", "typer", "rich", "trimesh", "embreex"):
         try:
             versions[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:

@@ -14,6 +14,7 @@ from gnc_meta.guidance.catalog import UnknownPolicy, parse_policy, sort_key
 
 STATS = ("mean", "sigma", "max")
 VELOCITY_SCALE = {"m/s": 1.0, "cm/s": 100.0}
+HEIGHT_STATS = ("mean", "sigma", "min", "max")  # of the touchdown height above a shape model
 
 
 class NothingEvaluated(UserError, LookupError):
@@ -66,6 +67,9 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
             row["timeouts"], row["diverged"] = outcomes.get("timeout"), outcomes.get("diverged")
             for s in STATS:
                 row[f"ours_{s}"] = summary[key][s] * scale if summary else None
+            height = (summary or {}).get(evaluation.TOUCHDOWN_HEIGHT)  # exp6: above the shape model
+            if quantity == "position" and height:
+                row.update({f"height_{s}": height[s] for s in HEIGHT_STATS})
             ref = None
             if paper:
                 ref = (paper.position_m if quantity == "position" else paper.velocity).get(name)
@@ -117,6 +121,16 @@ def within_limits(table: Table) -> str:
     """'DR/DV 9.0 %, RL 53.9 %, ...': the share of test episodes that earned the landing bonus."""
     evaluated = table.frame[table.frame["episodes"].notna()]
     return ", ".join(f"{row['label']} {fmt_percent(row['within_limits'])}" for _, row in evaluated.iterrows())
+
+
+def touchdown_heights(table: Table) -> str | None:
+    """'RL 0.4 / 0.3 / -1.2 / 2.0, ...' (m): mean / sigma / min / max of the terminal height
+    above the shape model, for the rows that report it (exp6); None if none does."""
+    if "height_mean" not in table.frame:
+        return None
+    rows = table.frame[table.frame["height_mean"].notna()]
+    return ", ".join(f"{row['label']} " + " / ".join(fmt(row[f"height_{s}"], 1) for s in HEIGHT_STATS)
+                     for _, row in rows.iterrows())
 
 
 def not_landed_notes(table: Table) -> list[str]:

@@ -105,6 +105,8 @@ def test_checkpoints_from_before_the_observation_spec_still_match():
     from gnc_meta.learning.train import _same_run
 
     for name, exp in experiments.REGISTRY.items():
+        if not isinstance(exp.training_sim.observation, StateFeatures):
+            continue  # sensor observations came after the observation spec: there is no legacy form
         identity = {"experiment": name, "policy": "mlp", "seed": 0, "train": io.to_jsonable(TrainConfig()),
                     "sim": io.to_jsonable(exp.training_sim)}
         legacy_sim = {k: v for k, v in identity["sim"].items() if k != "observation"}

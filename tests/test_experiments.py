@@ -23,7 +23,7 @@ ASTEROID_NAMES = [n for n in ALL if REGISTRY[n].sim.asteroid is not None]
 def test_registry_has_the_paper_experiments():
     assert {"mars", "exp1", "exp2", "exp4", "mars-gravity", "asteroid", "exp5"} <= set(REGISTRY)
     assert set(MARS_NAMES) == {"mars", "exp1", "exp2", "exp4", "mars-gravity"}
-    assert set(ASTEROID_NAMES) == {"asteroid", "exp5"}
+    assert set(ASTEROID_NAMES) == {"asteroid", "exp5", "exp6", "exp6-radar"}
     for name, spec in REGISTRY.items():
         assert spec.name == name
         assert spec.description and spec.policies
@@ -97,7 +97,8 @@ def test_paper_tables_cover_every_policy(name):
 
 
 def test_which_experiments_have_tables():
-    assert {n for n in ALL if REGISTRY[n].paper is not None} == {"mars", "exp1", "exp2", "exp4", "asteroid", "exp5"}
+    assert {n for n in ALL if REGISTRY[n].paper is not None} == {"mars", "exp1", "exp2", "exp4", "asteroid", "exp5",
+                                                                 "exp6"}
 
 
 # ----- constants -------------------------------------------------------------
@@ -181,12 +182,16 @@ def test_asteroid_constants(name):
     assert sim.gravity_mps2 == (0.0, 0.0, 0.0)
     assert sim.disturbance_mps2.low == (0.0,) * 3 and sim.disturbance_mps2.high == (0.0,) * 3
     ic = sim.initial
-    assert ic.distance_m == (900.0, 1100.0) and ic.polar_deg == (0.0, 45.0)
+    lidar = name.startswith("exp6")  # observes LIDAR beams on a shape model (tests/test_exp6.py)
+    assert ic.distance_m == (900.0, 1100.0) and ic.polar_deg == ((0.0, 22.5) if lidar else (0.0, 45.0))
     assert ic.azimuth_deg == (-180.0, 180.0) and ic.heading_error_deg == (-45.0, 45.0)
     assert ic.speed_mps == (0.05, 0.10) and ic.mass_kg == (450.0, 500.0)
-    assert not sim.observation.altitude
-    assert spec.drdv is not None and spec.drdv.thrust_max_n == 2.0 and not spec.drdv.gravity_in_command
-    assert spec.paper.velocity_unit == "cm/s"
+    if lidar:  # no DR/DV row: the paper compares none with sensor-output observations
+        assert sim.obs_dim == 10 and spec.drdv is None
+    else:
+        assert not sim.observation.altitude
+        assert spec.drdv is not None and spec.drdv.thrust_max_n == 2.0 and not spec.drdv.gravity_in_command
+    assert spec.paper is None or spec.paper.velocity_unit == "cm/s"
 
 
 def test_exp5_disturbances():

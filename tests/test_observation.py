@@ -49,6 +49,8 @@ def test_observer_is_a_pure_function_of_state_params_and_estimate(name):
     a = observer(sim.rows.state, sim.rows.params, nav)
     b = observer(sim.rows.state, sim.rows.params, nav)
     assert torch.equal(a, b) and torch.equal(sim.rows.state.r, before)
+    if isinstance(spec.observation, AltimeterSpec):
+        return  # beam readings: written out in tests/test_exp6.py
     # The paper's features, written out here from the estimate.
     v_targ, t_go = target_velocity(nav.r, nav.v, sim.rows.params.shaping_speed, spec.shaping)
     parts = [nav.v - v_targ] + ([nav.r[:, 2:3]] if spec.observation.altitude else []) + [t_go[:, None]]

@@ -63,6 +63,12 @@ def check(contract: PolicyContract, experiment: str, sim: LanderSpec, row: str, 
     if contract.experiment is not None and contract.experiment != experiment:
         raise PolicyMismatch(f"policy file {path} was trained for {contract.experiment}, not {experiment}; "
                              f"move it back or {retrain}")
+    trained_shape = ((contract.observation or {}).get("surface") or {}).get("sha256")
+    shape = (observation_record(sim).get("surface") or {})
+    if trained_shape is not None and shape.get("sha256") not in (None, trained_shape):
+        raise PolicyMismatch(f"policy file {path} was trained on the shape model with sha256 {trained_shape[:12]}..., "
+                             f"but {experiment} casts its beams on {shape.get('path')} (sha256 "
+                             f"{shape['sha256'][:12]}...); {retrain}")
     if contract.observation is not None and contract.observation != observation_record(sim):
         raise PolicyMismatch(f"policy file {path} observes {contract.observation}, but {experiment} gives "
                              f"{observation_record(sim)}; {retrain}")

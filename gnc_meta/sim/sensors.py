@@ -84,7 +84,10 @@ class PointingLaw:
         """Unit boresights (N, 3) for positions r and velocities v (N, 3)."""
         offset = torch.tensor(self.offset, dtype=r.dtype, device=r.device)
         if self.kind == "velocity":
-            b = v / v.norm(dim=-1, keepdim=True) + offset
+            speed = v.norm(dim=-1, keepdim=True)
+            # At rest the velocity has no direction: point straight down (-z) instead of NaN.
+            down = torch.tensor((0.0, 0.0, -1.0), dtype=v.dtype, device=v.device)
+            b = torch.where(speed > 0, v / speed.clamp_min(1e-300), down) + offset
         elif self.kind == "target":
             b = -r
         else:

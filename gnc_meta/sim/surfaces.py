@@ -18,6 +18,8 @@ from typing import Callable, Protocol
 
 import torch
 
+from gnc_meta.sim.mesh import MeshSurface, mesh_caster
+
 
 class Surface(Protocol):
     def ray_cast(self, origins: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -39,6 +41,7 @@ class FlatPlane:
 
 
 SURFACES: dict[type, Callable[[object], Surface]] = {FlatPlane: lambda spec: spec}
+SURFACES[MeshSurface] = mesh_caster  # exp6: a shape model (gnc_meta.sim.mesh)
 
 
 def make_surface(spec) -> Surface:
@@ -47,3 +50,11 @@ def make_surface(spec) -> Surface:
         return SURFACES[type(spec)](spec)
     except KeyError:
         raise TypeError(f"no surface for {type(spec).__name__}; known: {[t.__name__ for t in SURFACES]}") from None
+
+
+def height_above_surface(observation, points: torch.Tensor) -> torch.Tensor | None:
+    """Heights [m] (N,) of points (N, 3) above the surface an observation spec casts on, where
+    that surface reports them (a shape model: `height_above`); None otherwise."""
+    spec = getattr(observation, "surface", None)
+    height_above = getattr(make_surface(spec), "height_above", None) if spec is not None else None
+    return None if height_above is None else height_above(points)
