@@ -115,6 +115,10 @@ def evaluate(
     seed: int = typer.Option(0, "--seed", help="Seed of the test episodes (same seed: same episodes, same numbers)."),
     threads: Optional[int] = typer.Option(None, "--threads", help="Torch CPU threads (default: torch's; use 1 "
                                           "when other jobs share the cores)."),
+    policy_file: Optional[List[Path]] = typer.Option(
+        None, "--policy-file", help="An agent trained elsewhere: a Stable-Baselines3 / sb3-contrib model (.zip) or a "
+        "torch.export program (.pt2), see docs/ecosystem.md. Tested on the same episodes; its row is ext-<file stem>, "
+        "beside the paper's rows (repeatable; alone, only these are evaluated)."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
@@ -133,9 +137,11 @@ def evaluate(
         torch.set_num_threads(positive("--threads", threads))
     specs = [get_experiment(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
     chosen = [parse_policy(p) for p in policy] if policy else None
+    if policy_file and not experiment:
+        raise UserError("--policy-file needs the experiment to test on, e.g. gnc-meta evaluate exp1 --policy-file FILE")
     ensure_dir(results_dir)
     jobs = []
-    for spec in specs:
+    for spec in specs if policy or not policy_file else ():  # --policy-file alone: the external agents only
         names = [p.name for p in chosen] if chosen else available_policies(spec, results_dir)
         if names:
             check_surfaces(spec)  # a bad shape model is refused before anything is written
@@ -145,6 +151,10 @@ def evaluate(
             # so a missing or corrupt policy fails before any work.
             for train_seed in trained_seeds(results_dir, spec.name, pid) or [0]:
                 jobs.append((spec, pid, train_seed, load_controller(spec, pid, results_dir, train_seed)))
+    if policy_file:
+        from gnc_meta.guidance.external import load_external, row_for
+
+        jobs += [(spec, row_for(path), 0, load_external(path, spec.sim)) for spec in specs for path in policy_file]
     if not jobs:
         raise UserError("nothing to evaluate; train a policy first: gnc-meta train EXPERIMENT")
     for spec, pid, train_seed, controller in jobs:
@@ -246,6 +256,9 @@ def resolve_policy(policy: Optional[str], steps: Optional[int]):
             raise UserError("--policy gru needs --steps T (the unroll length, e.g. --steps 20)")
         return PolicyId("gru", steps)
     pid = parse_policy(kind)
+    if pid.kind == "external":
+        raise UserError(f"{pid.name} is the row of an agent trained elsewhere; gnc-meta only evaluates it "
+                        "(gnc-meta evaluate EXPERIMENT --policy-file FILE)")
     if steps is not None and pid.kind != "gru":
         raise UserError(f"--steps applies to GRU policies only, not {pid.name}")
     return pid
@@ -260,7 +273,7 @@ def _train_progress(total_updates: int):
 
 
 def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restart: bool,
-             results_dir: Path, threads: int):
+             results_dir: Path, threads: int, tensorboard: Optional[Path] = None):
     import time
 
     import torch
@@ -275,6 +288,11 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     check_surfaces(spec)  # a bad shape model is refused before a results directory is made
     torch.set_num_threads(threads)
     cfg = config_for(pid, episodes, spec)
+    board = None
+    if tensorboard is not None:
+        from gnc_meta.learning.tensorboard import TensorBoardLog, run_dir
+
+        board = TensorBoardLog(run_dir(tensorboard, spec.name, pid.name, seed))
     start = time.perf_counter()
     with _train_progress(cfg.updates) as bar:
         task = bar.add_task(f"train {spec.name} {pid.name}", total=cfg.updates, episodes=0, rate=0.0, info="")
@@ -285,12 +303,17 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
                     f"KL {row['kl']:.1e} clip {row['clip']:.3f}")
             bar.update(task, completed=row["update"], episodes=row["episodes"],
                        rate=bar.tasks[task].completed / max(elapsed, 1e-9), info=info)
+            if board is not None:
+                board.log(row)
 
         try:
             result = train(spec, pid, cfg, seed, results_dir, resume=resume, restart=restart, on_update=on_update)
         except KeyboardInterrupt:
             err_console.print("interrupted: checkpoint saved; continue with --resume")
             raise typer.Exit(130) from None
+        finally:
+            if board is not None:
+                board.close()
     if result.skipped:
         console.print(f"{spec.name} {pid.name}: a finished checkpoint of this configuration exists "
                       f"({result.out_dir}); not retraining (pass --restart to retrain)")
@@ -320,6 +343,8 @@ def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controll
         path = policy_path(results_dir, spec.name, pid, train_seed)
         config["train_seed"] = train_seed
         config["policy_file"] = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    elif getattr(controller, "source", None):  # an external agent (gnc_meta.guidance.external)
+        config["policy_file"] = controller.source
     evaluation.save(result, layout.seed_dir(results_dir, spec.name, pid.name, train_seed), config)
     s = result.summary
     console.print(
@@ -347,6 +372,9 @@ def train_command(
     experiment: str = typer.Argument(..., help="Experiment to train on."),
     policy: Optional[str] = POLICY, steps: Optional[int] = STEPS, episodes: Optional[int] = TRAIN_EPISODES,
     seed: int = SEED, resume: bool = RESUME, restart: bool = RESTART, threads: int = THREADS,
+    tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", help="Also log every update's learning-curve "
+                                               "statistics for TensorBoard under DIR/<experiment>/<policy> "
+                                               "(needs pip install tensorboard)."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Train one policy (no evaluation). Checkpoints go to RESULTS_DIR/<experiment>/<policy>/
@@ -355,7 +383,7 @@ def train_command(
     pid = resolve_policy(policy, steps)
     if pid is None:
         raise UserError("choose a policy: --policy mlp, or --steps T for a T-step GRU")
-    do_train(spec, pid, episodes, seed, resume, restart, results_dir, threads)
+    do_train(spec, pid, episodes, seed, resume, restart, results_dir, threads, tensorboard)
 
 
 run_app = typer.Typer(help="Train, evaluate and tabulate one paper experiment (one subcommand per experiment).",

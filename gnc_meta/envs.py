@@ -2,7 +2,7 @@
 
 * `LanderEnv(spec)`: one episode at a time (a `LanderSim` with one row).
 * `LanderVectorEnv(spec, num_envs)`: `num_envs` episodes as the rows of ONE
-  batched `LanderSim`, with same-step autoreset.
+  batched `LanderSim`, with Gymnasium 1.x's next-step (default) or same-step autoreset.
 
 Both speak the paper's interface. The action is the commanded thrust divided by
 T_max, declared as Box(-1, 1, (3,)): on Mars the thrust a * T_max is norm-clipped to
@@ -24,9 +24,9 @@ unused); `gymnasium.make("gnc_meta/Exp1-v0")` gives the test environment of the
 experiment and `gymnasium.make("gnc_meta/Exp1-v0", train=True)` its training
 environment. `gymnasium.make_vec("gnc_meta/Exp1-v0", num_envs=n,
 vectorization_mode="vector_entry_point")` builds a `LanderVectorEnv` (the registered
-vector entry point, also the default mode). `render_mode="rgb_array"` (and "human",
-in a matplotlib window, when there is a display) draws the trajectory so far
-(gnc_meta.rendering).
+vector entry point, also the default mode; pass `autoreset_mode="same_step"` for
+same-step autoreset). `render_mode="rgb_array"` (and "human", in a matplotlib window,
+when there is a display) draws the trajectory so far (gnc_meta.rendering).
 
 Terminal statistics (the `info` of the last step of an episode) use the column
 names of `gnc_meta.evaluation.run_episodes`: r_f, v_f (3-vectors), r_f_norm_m,
@@ -317,34 +317,46 @@ class LanderVectorEnv(VectorEnv):
     """`num_envs` episodes of `spec` as the rows of one batched `LanderSim`.
 
     Spaces: `single_action_space` Box(-1, 1, (3,)) and `single_observation_space` as
-    `LanderEnv`'s, batched. Autoreset is Gymnasium 1.x's AutoresetMode.SAME_STEP
-    (`metadata["autoreset_mode"]`): when rows finish, `step` returns the new episodes'
-    first observations in their place and, for the finished rows only,
+    `LanderEnv`'s, batched. Every step `infos` has reward_shaping and reward_terminal,
+    (num_envs,) float64 arrays. Autoreset follows Gymnasium 1.x's `autoreset_mode`
+    (`metadata["autoreset_mode"]`, https://farama.org/Vector-Autoreset-Mode):
 
-    * `infos["final_obs"]`: object array (num_envs,), the last observation
-      (float32 (5,)) of each finished row, None elsewhere; `infos["_final_obs"]`
-      the mask of finished rows (as gymnasium's SyncVectorEnv);
-    * `infos["final_info"]`: dict of batched arrays, the terminal statistics
-      (keys as `LanderEnv`'s last info), with `infos["final_info"]["_<key>"]`
-      masks; values of unfinished rows are zeros / None.
-
-    The reward, terminated and truncated returned for a finished row belong to
-    the episode that just finished. Every step `infos` also has
-    reward_shaping and reward_terminal, (num_envs,) float64 arrays.
+    * "next_step" (Gymnasium's default, which its vector wrappers such as
+      NormalizeObservation require): the step that ends a row's episode returns its
+      last observation, reward, terminated / truncated and, in `infos`, its terminal
+      statistics (keys as `LanderEnv`'s last info, batched, with `infos["_<key>"]`
+      masks; zeros / None elsewhere). The next `step` starts a new episode in that row,
+      ignores its action and returns the first observation, reward 0, not done.
+    * "same_step": when rows finish, `step` returns the new episodes' first
+      observations in their place, and the reward, terminated and truncated of the
+      episode that just finished; for the finished rows only, `infos["final_obs"]`
+      (object array (num_envs,) of last observations, None elsewhere, mask
+      `infos["_final_obs"]`) and `infos["final_info"]` (the terminal statistics as
+      above, with `final_info["_<key>"]` masks). The convention of CleanRL's GAE loop.
 
     `reset(options={"initial_state": {...}})` takes the same keys as
     `LanderEnv`, with one value for every row or one per row ((num_envs, 3) /
     (num_envs,)); autoreset rows are always drawn at random.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, spec: LanderSpec, num_envs: int, render_mode: str | None = None):
+    def __init__(self, spec: LanderSpec, num_envs: int, render_mode: str | None = None,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP):
         if render_mode is not None:
             raise ValueError(f"LanderVectorEnv has no render modes, got render_mode={render_mode!r}; render one "
                              "episode with gymnasium.make(..., render_mode='rgb_array')")
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        # An AutoresetMode, its value ("SameStep") or its name in any case ("same_step").
+        modes = {key: m for m in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP) for key in (m, m.value, m.name)}
+        upper = autoreset_mode.upper() if isinstance(autoreset_mode, str) else autoreset_mode
+        mode = modes.get(upper, modes.get(autoreset_mode))
+        if mode is None:
+            raise ValueError(f"autoreset_mode must be 'next_step' or 'same_step' (gymnasium.vector.AutoresetMode), "
+                             f"got {autoreset_mode!r}")
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.autoreset_mode = mode
         self.lander_spec = spec
         self.num_envs = int(num_envs)
         self.single_observation_space = _observation_space(spec)
@@ -353,6 +365,7 @@ class LanderVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
         self.sim: LanderSim | None = None
+        self._restart = torch.zeros(self.num_envs, dtype=torch.bool)  # next_step: rows to start anew
 
     def _obs(self) -> np.ndarray:
         return self.sim.observe().vector.to(torch.float32).numpy()
@@ -364,7 +377,22 @@ class LanderVectorEnv(VectorEnv):
         if state:
             apply_initial_state(sim.rows, state, self.lander_spec)
         self.sim = sim
+        self._restart = torch.zeros(self.num_envs, dtype=torch.bool)
         return self._obs(), {}
+
+    def _batched_terminal_info(self, out: StepOutput, done: torch.Tensor) -> dict[str, Any]:
+        """Terminal statistics of the rows in `done`, as (num_envs, ...) arrays with `_<key>` masks."""
+        mask = done.numpy().copy()
+        idx = np.flatnonzero(mask)
+        info: dict[str, Any] = {}
+        for key, value in _terminal_info(self.sim, out, done).items():
+            if value.dtype == object:
+                full = np.full(self.num_envs, None, dtype=object)
+            else:
+                full = np.zeros((self.num_envs, *value.shape[1:]), dtype=value.dtype)
+            full[idx] = value
+            info[key], info[f"_{key}"] = full, mask.copy()
+        return info
 
     def step(self, actions):
         if self.sim is None:
@@ -375,33 +403,36 @@ class LanderVectorEnv(VectorEnv):
         if not np.isfinite(a).all():
             raise ValueError("actions must be finite")
         a = _bounded_action(a, self.lander_spec)
+        # next_step: rows that finished on the last step are stepped with the rest (one batch)
+        # and then started anew; what that step gave them is dropped.
+        restart = self._restart
         out = self.sim.step(torch.from_numpy(a))
-        done = out.done
+        done = out.done & ~restart
+        shaping = torch.where(restart, 0.0, out.reward_shaping)
+        terminal = torch.where(restart, 0.0, out.reward_terminal)
+        terminated, truncated = out.terminated & ~restart, out.truncated & ~restart
         everyone = np.ones(self.num_envs, dtype=bool)
         infos: dict[str, Any] = {
-            "reward_shaping": out.reward_shaping.numpy().copy(), "_reward_shaping": everyone,
-            "reward_terminal": out.reward_terminal.numpy().copy(), "_reward_terminal": everyone.copy(),
+            "reward_shaping": shaping.numpy().copy(), "_reward_shaping": everyone,
+            "reward_terminal": terminal.numpy().copy(), "_reward_terminal": everyone.copy(),
         }
-        if bool(done.any()):
-            mask = done.numpy().copy()
-            idx = np.flatnonzero(mask)
-            last_obs = self._obs()
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            for i in idx:
-                final_obs[i] = last_obs[i].copy()
-            final_info: dict[str, Any] = {}
-            for key, value in _terminal_info(self.sim, out, done).items():
-                if value.dtype == object:
-                    full = np.full(self.num_envs, None, dtype=object)
-                else:
-                    full = np.zeros((self.num_envs, *value.shape[1:]), dtype=value.dtype)
-                full[idx] = value
-                final_info[key], final_info[f"_{key}"] = full, mask.copy()
-            infos.update({"final_obs": final_obs, "_final_obs": mask.copy(),
-                          "final_info": final_info, "_final_info": mask.copy()})
-            self.sim.reset_rows(done)
-        reward = (out.reward_shaping + out.reward_terminal).numpy().copy()
-        return (self._obs(), reward, out.terminated.numpy().copy(), out.truncated.numpy().copy(), infos)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP:
+            if bool(done.any()):
+                mask = done.numpy().copy()
+                last_obs = self._obs()
+                final_obs = np.full(self.num_envs, None, dtype=object)
+                for i in np.flatnonzero(mask):
+                    final_obs[i] = last_obs[i].copy()
+                infos.update({"final_obs": final_obs, "_final_obs": mask.copy(),
+                              "final_info": self._batched_terminal_info(out, done), "_final_info": mask.copy()})
+                self.sim.reset_rows(done)
+        else:
+            if bool(done.any()):
+                infos.update(self._batched_terminal_info(out, done))
+            self.sim.reset_rows(restart)
+            self._restart = done.clone()
+        reward = (shaping + terminal).numpy().copy()
+        return self._obs(), reward, terminated.numpy().copy(), truncated.numpy().copy(), infos
 
 
 # ----- registration --------------------------------------------------------
@@ -420,10 +451,11 @@ def make_env(experiment: str, train: bool = False, render_mode: str | None = Non
     return LanderEnv(_lander_spec(experiment, train), render_mode=render_mode)
 
 
-def make_vector_env(experiment: str, num_envs: int, train: bool = False,
-                    render_mode: str | None = None) -> LanderVectorEnv:
+def make_vector_env(experiment: str, num_envs: int, train: bool = False, render_mode: str | None = None,
+                    autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP) -> LanderVectorEnv:
     """LanderVectorEnv of an experiment (test environment, or training one if `train`)."""
-    return LanderVectorEnv(_lander_spec(experiment, train), num_envs, render_mode=render_mode)
+    return LanderVectorEnv(_lander_spec(experiment, train), num_envs, render_mode=render_mode,
+                           autoreset_mode=autoreset_mode)
 
 
 def register_envs() -> list[str]:

@@ -154,14 +154,14 @@ def test_drdv_lands_nominal_mars():
         env.step(np.zeros(3, dtype=np.float32))
 
 
-def test_vector_env_autoreset():
+def test_vector_env_same_step_autoreset():
     n, steps = 16, 300
-    env = make_vector_env("mars", n)
+    env = make_vector_env("mars", n, autoreset_mode="same_step")
     assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
     assert env.observation_space.shape == (n, 5) and env.action_space.shape == (n, 3)
     assert env.single_observation_space.shape == (5,) and env.single_action_space.shape == (3,)
     obs, _ = env.reset(seed=0)
-    obs2, _ = make_vector_env("mars", n).reset(seed=0)
+    obs2, _ = make_vector_env("mars", n, autoreset_mode="same_step").reset(seed=0)
     np.testing.assert_array_equal(obs, obs2)
     assert obs.shape == (n, 5) and obs.dtype == np.float32
     env.action_space.seed(0)
@@ -193,3 +193,28 @@ def test_vector_env_autoreset():
     assert finished > n  # every row restarted at least once on average
     assert landed > 0
     assert (env.sim.rows.state.t <= env.lander_spec.termination.time_limit_s).all()
+
+
+def test_vector_env_next_step_autoreset():
+    """Gymnasium's default: the finishing step returns the last observation and the terminal
+    statistics; the next step restarts the row (its action ignored), reward 0, not done."""
+    n = 8
+    env = make_vector_env("mars", n)
+    assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    env.reset(seed=0)
+    action = np.tile(np.array([0.0, 0.0, 0.2], dtype=np.float32), (n, 1))  # falls: touchdown early
+    for _ in range(400):
+        obs, reward, terminated, truncated, infos = env.step(action)
+        done = terminated | truncated
+        if done.any():
+            break
+    assert done.any()
+    np.testing.assert_array_equal(infos["_r_f"], done)
+    assert (obs[done, 3] < 0.5).all()  # the last observation, at the ground
+    assert (infos["outcome"][done] != None).all()  # noqa: E711
+    obs, reward, terminated, truncated, infos = env.step(action * 1e3)
+    assert (reward[done] == 0).all() and not (terminated[done] | truncated[done]).any()
+    assert (obs[done, 3] > 2000.0).all()  # new episodes, at their initial altitude
+    assert (env.sim.rows.state.t[torch.from_numpy(done)] == 0).all()
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        make_vector_env("mars", 2, autoreset_mode="disabled")

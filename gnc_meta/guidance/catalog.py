@@ -1,4 +1,5 @@
-"""Policy names: 'drdv', 'mlp' (the paper's "RL") and 'gruT' (T-step meta-RL)."""
+"""Policy names: 'drdv', 'mlp' (the paper's "RL"), 'gruT' (T-step meta-RL) and 'ext-NAME'
+(an agent trained elsewhere, evaluated with `gnc-meta evaluate --policy-file`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ from dataclasses import dataclass
 from gnc_meta.errors import UserError
 
 UNROLL_STEPS = (1, 20, 60, 120, 200)  # the unroll lengths the paper reports
+# External agents' rows: the prefix keeps them apart from (never over) the paper's rows.
+EXTERNAL_PREFIX = "ext-"
+_EXTERNAL_TAG = re.compile(r"[a-z0-9][a-z0-9_.-]*")
 
 
 class UnknownPolicy(UserError, ValueError):
@@ -16,11 +20,14 @@ class UnknownPolicy(UserError, ValueError):
 
 @dataclass(frozen=True)
 class PolicyId:
-    kind: str  # "drdv" | "mlp" | "gru"
+    kind: str  # "drdv" | "mlp" | "gru" | "external"
     steps: int | None = None  # GRU unroll length T
+    tag: str | None = None  # an external agent's name
 
     @property
     def name(self) -> str:
+        if self.kind == "external":
+            return EXTERNAL_PREFIX + self.tag
         return f"gru{self.steps}" if self.kind == "gru" else self.kind
 
     @property
@@ -29,25 +36,41 @@ class PolicyId:
             return "DR/DV"
         if self.kind == "mlp":
             return "RL"
+        if self.kind == "external":
+            return f"{self.tag} (external)"
         return f"Meta-RL {self.steps} step" + ("" if self.steps == 1 else "s")
 
     @property
     def learned(self) -> bool:
-        return self.kind != "drdv"
+        """Trained by gnc-meta train (a policy.pt in its row)."""
+        return self.kind in ("mlp", "gru")
 
 
 def parse_policy(text: str) -> PolicyId:
-    """'drdv' | 'mlp' | 'gru<T>' (T >= 1) -> PolicyId."""
+    """'drdv' | 'mlp' | 'gru<T>' (T >= 1) | 'ext-<name>' -> PolicyId."""
     name = text.strip().lower()
     if name in ("drdv", "mlp"):
         return PolicyId(name)
     match = re.fullmatch(r"gru(\d+)", name)
     if match and int(match.group(1)) >= 1:
         return PolicyId("gru", int(match.group(1)))
-    raise UnknownPolicy(f"unknown policy {text!r}; use drdv, mlp or gru<T> with T >= 1 (e.g. gru20)")
+    tag = name[len(EXTERNAL_PREFIX):]
+    if name.startswith(EXTERNAL_PREFIX) and _EXTERNAL_TAG.fullmatch(tag):
+        return PolicyId("external", tag=tag)
+    raise UnknownPolicy(f"unknown policy {text!r}; use drdv, mlp or gru<T> with T >= 1 (e.g. gru20), "
+                        f"or {EXTERNAL_PREFIX}<name> for an agent evaluated with --policy-file")
 
 
-def sort_key(name: str) -> tuple[int, int]:
-    """Table order: DR/DV, RL, then meta-RL by unroll length."""
+def external_policy(name: str) -> PolicyId:
+    """The row of an external agent called `name` (a file stem, say): lower case, characters
+    other than letters, digits, '_', '.' and '-' replaced by '-'."""
+    tag = re.sub(r"[^a-z0-9_.-]", "-", name.strip().lower()).lstrip("_.-")
+    if not tag:
+        raise UnknownPolicy(f"cannot make a row name from {name!r}; name the file with letters or digits")
+    return PolicyId("external", tag=tag)
+
+
+def sort_key(name: str) -> tuple[int, int, str]:
+    """Table order: DR/DV, RL, meta-RL by unroll length, then external agents by name."""
     pid = parse_policy(name)
-    return ({"drdv": 0, "mlp": 1, "gru": 2}[pid.kind], pid.steps or 0)
+    return ({"drdv": 0, "mlp": 1, "gru": 2, "external": 3}[pid.kind], pid.steps or 0, pid.tag or "")

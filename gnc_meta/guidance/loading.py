@@ -52,6 +52,9 @@ def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, s
         from gnc_meta.guidance.tuning import tuned_config
 
         return DrdvController(tuned_config(spec, results_dir))
+    if policy.kind == "external":  # its file lives wherever the user keeps it
+        raise PolicyNotAvailable(f"{policy.name} is the row of an agent trained elsewhere; evaluate it with: "
+                                 f"gnc-meta evaluate {spec.name} --policy-file FILE")
     path = policy_path(results_dir, spec.name, policy, seed)
     if not path.exists():
         raise PolicyNotAvailable(
