@@ -152,7 +152,7 @@ def default_backend() -> str:
         if not _NOTICE:
             _NOTICE.append(True)
             print("gnc-meta: embreex is not installed (pip install embreex); casting LIDAR rays with the exact "
-                  "pure-torch caster, about 100x slower", file=sys.stderr)
+                  "pure-torch caster, hundreds of times slower", file=sys.stderr)
         return "torch"
 
 
@@ -174,7 +174,11 @@ class MeshCaster:
             mesh_construction.TriangleMesh(self._scene, tri.astype(np.float32))
         elif self.backend == "torch":
             t = torch.from_numpy(tri)
-            self._v0, self._e1, self._e2 = t[:, 0], t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+            self._v0, self._e1, self._e2 = t[:, 0], t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]  # (F, 3)
+            self._n = torch.linalg.cross(self._e1, self._e2)
+            self._e2_x_v0 = torch.linalg.cross(self._e2, self._v0)
+            self._v0_x_e1 = torch.linalg.cross(self._v0, self._e1)
+            self._v0_n = (self._v0 * self._n).sum(-1)  # (F,)
         else:
             import trimesh
             from trimesh.ray.ray_triangle import RayMeshIntersector
@@ -198,20 +202,21 @@ class MeshCaster:
         return ranges, np.isfinite(ranges)
 
     def _cast_torch(self, o: torch.Tensor, d: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        """Moller-Trumbore, every ray against every facet, in chunks of rays."""
+        """Moller-Trumbore, every ray against every facet, in chunks of rays. Its dot and cross
+        products are rewritten with triple-product identities as (rays, 3) @ (3, facets)
+        matrix products of per-ray and per-facet vectors, so no (rays, facets, 3) array is made:
+        det = e1.(d x e2) = -d.n, s.(d x e2) = e2.(o x d) - d.(e2 x v0),
+        d.(s x e1) = -e1.(o x d) - d.(v0 x e1), e2.(s x e1) = o.n - v0.n, with s = o - v0."""
         ranges = torch.full((o.shape[0],), math.inf, dtype=torch.float64)
         chunk = max(1, TORCH_PAIRS_PER_CHUNK // len(self._v0))
-        v0, e1, e2 = self._v0[None], self._e1[None], self._e2[None]  # (1, F, 3)
         for start in range(0, o.shape[0], chunk):
-            oc, dc = o[start:start + chunk, None], d[start:start + chunk, None]  # (R, 1, 3)
-            p = torch.linalg.cross(dc.expand(-1, e2.shape[1], -1), e2.expand(dc.shape[0], -1, -1))  # (R, F, 3)
-            det = (e1 * p).sum(-1)  # (R, F)
+            oc, dc = o[start:start + chunk], d[start:start + chunk]  # (R, 3)
+            m = torch.linalg.cross(oc, dc)  # (R, 3)
+            det = -dc @ self._n.T  # (R, F)
             inv = 1.0 / torch.where(det.abs() < 1e-12, torch.ones_like(det), det)
-            s = oc - v0
-            u = (s * p).sum(-1) * inv
-            q = torch.linalg.cross(s, e1.expand_as(s))
-            w = (dc * q).sum(-1) * inv
-            t = (e2 * q).sum(-1) * inv
+            u = (m @ self._e2.T - dc @ self._e2_x_v0.T) * inv
+            w = (-m @ self._e1.T - dc @ self._v0_x_e1.T) * inv
+            t = (oc @ self._n.T - self._v0_n) * inv
             ok = (det.abs() >= 1e-12) & (u >= 0) & (w >= 0) & (u + w <= 1) & (t > 0)
             ranges[start:start + chunk] = torch.where(ok, t, torch.full_like(t, math.inf)).min(-1).values
         hit = torch.isfinite(ranges)
