@@ -602,6 +602,7 @@ def tune_drdv(
     console.print(f"best nominal |g| = {record['best_gravity_mps2']:.5f} m/s^2 -> {path}")
 
 
+from gnc_meta import cli_exp3  # noqa: E402,F401  (experiment 3: dtm, altimeter-accuracy, run exp3 ...)
 from gnc_meta import cli_exp6  # noqa: E402,F401  (experiment 6: shape import, run exp6 ...)
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,15 +14,19 @@ from gnc_meta.cli import app
 from gnc_meta.experiments import ASTEROID, EXP1, EXP2, EXP4, EXP5, MARS, MARS_GRAVITY, REGISTRY
 from gnc_meta.guidance.drdv import DrdvController
 from gnc_meta.sim.lander import LanderSim
+from gnc_meta.sim.sensors import StateFeatures
 
 ALL = sorted(REGISTRY)
-MARS_NAMES = [n for n in ALL if REGISTRY[n].sim.asteroid is None]
+# Mars experiments observing the state (exp3's radar experiments observe altimeter beams).
+MARS_NAMES = [n for n in ALL if REGISTRY[n].sim.asteroid is None and isinstance(REGISTRY[n].sim.observation, StateFeatures)]
+RADAR_NAMES = [n for n in ALL if REGISTRY[n].sim.asteroid is None and n not in MARS_NAMES]
 ASTEROID_NAMES = [n for n in ALL if REGISTRY[n].sim.asteroid is not None]
 
 
 def test_registry_has_the_paper_experiments():
     assert {"mars", "exp1", "exp2", "exp4", "mars-gravity", "asteroid", "exp5"} <= set(REGISTRY)
     assert set(MARS_NAMES) == {"mars", "exp1", "exp2", "exp4", "mars-gravity"}
+    assert set(RADAR_NAMES) == {"exp3", "exp3-pointing", "exp3-pointing-south", "exp3-exact", "exp3-pointing-exact"}
     assert set(ASTEROID_NAMES) == {"asteroid", "exp5", "exp6", "exp6-radar"}
     for name, spec in REGISTRY.items():
         assert spec.name == name
@@ -98,7 +102,7 @@ def test_paper_tables_cover_every_policy(name):
 
 def test_which_experiments_have_tables():
     assert {n for n in ALL if REGISTRY[n].paper is not None} == {"mars", "exp1", "exp2", "exp4", "asteroid", "exp5",
-                                                                 "exp6"}
+                                                                 "exp6", "exp3", "exp3-pointing"}
 
 
 # ----- constants -------------------------------------------------------------

@@ -146,7 +146,8 @@ def test_altimeter_over_a_flat_plane_as_the_policy_observation():
 # ----- reward terms and outcomes -----------------------------------------------
 def test_outcome_integers_and_labels_are_the_stored_ones():
     # episodes.csv.gz and summary.json store these labels; checkpoints and results compare them.
-    assert {int(o): o.label for o in Outcome} == {0: "running", 1: "landed", 2: "timeout", 3: "diverged"}
+    assert {int(o): o.label for o in Outcome} == {0: "running", 1: "landed", 2: "timeout", 3: "diverged",
+                                                     4: "glideslope"}
 
 
 @pytest.mark.parametrize("name", list(experiments.REGISTRY))

@@ -20,13 +20,13 @@ import torch
 
 from gnc_meta.sim import physics, state as state_mod
 from gnc_meta.sim.observation import make_observer
-from gnc_meta.sim.reward import Outcome, RewardTerms, Termination, reward_terms, termination
+from gnc_meta.sim.reward import Outcome, RewardTerms, Termination, glideslope_violated, reward_terms, termination
 from gnc_meta.sim.shaping import target_velocity
 from gnc_meta.sim.spec import LanderSpec
 from gnc_meta.sim.state import EpisodeParams, LanderState, NavEstimate
 
 # Episode outcomes, stored per episode in the results (gnc_meta.sim.reward.Outcome).
-RUNNING, LANDED, TIMEOUT, DIVERGED = (int(o) for o in Outcome)
+RUNNING, LANDED, TIMEOUT, DIVERGED, GLIDESLOPE = (int(o) for o in Outcome)
 OUTCOME_NAMES = {int(o): o.label for o in Outcome}
 
 
@@ -245,11 +245,12 @@ class LanderSim:
         if rew.glideslope_min_deg is not None and bool(success.any()):
             touched = success.clone()
             success[touched] = self.glideslope_deg(touched) > rew.glideslope_min_deg
-        terms = reward_terms(spec, v, v_targ, thrust, success)
+        violated = glideslope_violated(spec, r, landed)  # exp3's constraint (None: off)
+        terms = reward_terms(spec, v, v_targ, thrust, success, violated)
 
         dist = r.norm(dim=-1)
         st.range_min = torch.minimum(st.range_min, dist)
-        end = termination(spec, landed, dist, st.range_min, t)
+        end = termination(spec, landed, dist, st.range_min, t, violated)
         return StepOutput(terms.shaping, terms.terminal, end.terminated, end.truncated, end.outcome, success,
                           thrust, terms, end)
 

@@ -2,7 +2,7 @@
 
 The reward of a step is two streams, discounted apart in training:
     shaping  = tracking + effort + bias   (dense)
-    terminal = bonus                      (landing bonus)
+    terminal = bonus + constraint         (landing bonus; exp3's glideslope-constraint penalty)
 Each term is a (N,) tensor of `RewardTerms`, so it can be summed per episode and logged.
 Termination is three named conditions; `Outcome` is what episodes.csv.gz records.
 """
@@ -25,6 +25,7 @@ class Outcome(enum.IntEnum):
     LANDED = 1
     TIMEOUT = 2
     DIVERGED = 3
+    GLIDESLOPE = 4  # left the glideslope constraint's cone (exp3)
 
     @property
     def label(self) -> str:
@@ -39,6 +40,7 @@ class RewardTerms:
     effort: torch.Tensor  # beta |T| / effort_scale_n
     bias: float | torch.Tensor  # the paper's gamma, constant per step
     bonus: torch.Tensor  # eta if the touchdown is within the landing limits
+    constraint: float | torch.Tensor = 0.0  # the glideslope constraint's penalty where it ended the episode
 
     @property
     def shaping(self) -> torch.Tensor:
@@ -46,7 +48,7 @@ class RewardTerms:
 
     @property
     def terminal(self) -> torch.Tensor:
-        return self.bonus
+        return self.bonus + self.constraint
 
     def as_tensors(self) -> dict[str, torch.Tensor]:
         """Every term as a (N,) tensor, by name (for per-episode logs)."""
@@ -58,14 +60,26 @@ class RewardTerms:
 TERM_NAMES = tuple(f.name for f in dataclasses.fields(RewardTerms))
 
 
+def glideslope_violated(spec: LanderSpec, r: torch.Tensor, landed: torch.Tensor) -> torch.Tensor | None:
+    """(N,) bool: above the target plane and outside the constraint's cone z >= ratio |r_xy|;
+    None where the spec has no constraint."""
+    gc = spec.glideslope_constraint
+    if gc is None:
+        return None
+    return ~landed & (r[:, 2] < gc.min_ratio * r[:, :2].norm(dim=-1))
+
+
 def reward_terms(spec: LanderSpec, v: torch.Tensor, v_targ: torch.Tensor, thrust: torch.Tensor,
-                 success: torch.Tensor) -> RewardTerms:
-    """The terms on the true state after a step: v, v_targ, thrust (N, 3), success (N,) bool."""
+                 success: torch.Tensor, violated: torch.Tensor | None = None) -> RewardTerms:
+    """The terms on the true state after a step: v, v_targ, thrust (N, 3), success (N,) bool,
+    `violated` (N,) bool from `glideslope_violated` (None: no constraint)."""
     rew = spec.reward
+    constraint = 0.0 if violated is None else spec.glideslope_constraint.penalty * violated.to(v.dtype)
     return RewardTerms(tracking=rew.alpha * (v - v_targ).norm(dim=-1),
                        effort=rew.beta * thrust.norm(dim=-1) / spec.effort_scale_n,
                        bias=rew.bias,
-                       bonus=rew.bonus * success.to(v.dtype))
+                       bonus=rew.bonus * success.to(v.dtype),
+                       constraint=constraint)
 
 
 @dataclass
@@ -75,10 +89,11 @@ class Termination:
     landed: torch.Tensor  # touchdown, z < 0 (terminated)
     timeout: torch.Tensor  # time limit (truncated)
     diverged: torch.Tensor  # range grew divergence_m over its running minimum (truncated)
+    glideslope: torch.Tensor | None = None  # left the glideslope constraint's cone (terminated; exp3)
 
     @property
     def terminated(self) -> torch.Tensor:
-        return self.landed
+        return self.landed if self.glideslope is None else self.landed | self.glideslope
 
     @property
     def truncated(self) -> torch.Tensor:
@@ -91,12 +106,16 @@ class Termination:
         outcome[self.landed] = int(Outcome.LANDED)
         outcome[self.timeout] = int(Outcome.TIMEOUT)
         outcome[self.diverged] = int(Outcome.DIVERGED)
+        if self.glideslope is not None:
+            outcome[self.glideslope] = int(Outcome.GLIDESLOPE)
         return outcome
 
 
 def termination(spec: LanderSpec, landed: torch.Tensor, dist: torch.Tensor, range_min: torch.Tensor,
-                t: torch.Tensor) -> Termination:
-    """landed (N,) bool, dist = |r| and its running minimum range_min (N,) [m], t (N,) [s]."""
-    diverged = ~landed & (dist > range_min + spec.termination.divergence_m)
-    timeout = ~landed & ~diverged & (t >= spec.termination.time_limit_s - 1e-9)
-    return Termination(landed, timeout, diverged)
+                t: torch.Tensor, violated: torch.Tensor | None = None) -> Termination:
+    """landed (N,) bool, dist = |r| and its running minimum range_min (N,) [m], t (N,) [s],
+    `violated` (N,) bool from `glideslope_violated` (None: no constraint; it ends before the others)."""
+    running = ~landed if violated is None else ~landed & ~violated
+    diverged = running & (dist > range_min + spec.termination.divergence_m)
+    timeout = running & ~diverged & (t >= spec.termination.time_limit_s - 1e-9)
+    return Termination(landed, timeout, diverged, violated)

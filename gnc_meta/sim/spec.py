@@ -199,6 +199,16 @@ class RewardSpec:
 
 
 @dataclass(frozen=True)
+class GlideslopeConstraint:
+    """The authors' exp3 glideslope constraint (REFERENCE, Exp3; the paper does not mention it):
+    above the target plane the lander must stay in the cone z >= min_ratio |r_xy| (target-centred
+    frame); leaving it ends the episode (terminated) with `penalty` in the terminal stream."""
+
+    min_ratio: float = 0.5  # REFERENCE: "limit 0.5 as a ratio" (about 26.6 deg)
+    penalty: float = -50.0  # REFERENCE: -50
+
+
+@dataclass(frozen=True)
 class TerminationSpec:
     """REFERENCE: truncate at t > 100 s or when the range grows 500 m over its running minimum."""
 
@@ -240,6 +250,7 @@ class LanderSpec:
     bias: EstimateBias = field(default_factory=EstimateBias)
     shaping: ShapingField = field(default_factory=ShapingField)
     reward: RewardSpec = field(default_factory=RewardSpec)
+    glideslope_constraint: GlideslopeConstraint | None = None  # exp3 (the authors'); None: off
     termination: TerminationSpec = field(default_factory=TerminationSpec)
     integration: IntegrationSpec = field(default_factory=IntegrationSpec)
 
@@ -259,9 +270,10 @@ class LanderSpec:
 
 def upgrade_spec_json(sim: dict) -> dict:
     """A LanderSpec as JSON (`io.to_jsonable`) from before `observation` replaced the
-    `observe_altitude` flag, in today's fields (so older checkpoints still match)."""
-    if "observe_altitude" not in sim:
-        return sim
+    `observe_altitude` flag, or before the glideslope constraint, in today's fields (so older
+    checkpoints still match)."""
     sim = dict(sim)
-    sim["observation"] = {"altitude": sim.pop("observe_altitude")}
+    sim.setdefault("glideslope_constraint", None)
+    if "observe_altitude" in sim:
+        sim["observation"] = {"altitude": sim.pop("observe_altitude")}
     return sim

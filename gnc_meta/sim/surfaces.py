@@ -18,6 +18,7 @@ from typing import Callable, Protocol
 
 import torch
 
+from gnc_meta.sim.heightfield import HeightField, surface_for
 from gnc_meta.sim.mesh import MeshSurface, mesh_caster
 
 
@@ -42,6 +43,7 @@ class FlatPlane:
 
 SURFACES: dict[type, Callable[[object], Surface]] = {FlatPlane: lambda spec: spec}
 SURFACES[MeshSurface] = mesh_caster  # exp6: a shape model (gnc_meta.sim.mesh)
+SURFACES[HeightField] = surface_for  # exp3: a DTM height field (gnc_meta.sim.heightfield)
 
 
 def make_surface(spec) -> Surface:

@@ -1,0 +1,332 @@
+"""Terrain for experiment 3: importing real DTMs and the project's default map.
+
+`import_dtm` reads a PDS3 .IMG DTM with its label (HiRISE's format: `pvl` reads the
+label, numpy the raster), a GeoTIFF (through rasterio, when installed) or a .npy /
+.npz array; turns no-data values into holes and fills them from their neighbours;
+crops and resamples to a posting; applies the paper's reflect-and-join doubling
+("we doubled the map size by reflecting the map and joining it with original map");
+and writes the project's terrain file (gnc_meta.sim.terrain) with its sha256.
+
+`default_terrain` is the map the exp3 experiments use, generated from a seed (the paper's
+HiRISE DTM near Uzboi Vallis is hundreds of MB and cannot be had here): a meandering
+valley between hills, elevations 0 to 380 m, a 350 m hill top under the target at
+(4000, 4000) m, 8 km x 8 km after doubling (DEFAULT below). It is committed at
+data/dtm/exp3-default.npz; `gnc-meta dtm default` writes it again, the same bytes.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, terrain_bytes
+
+PDS_MISSING_BITS = 0xFF7FFFFB  # HiRISE DTM MISSING_CONSTANT (float32 bits, about -3.4e38)
+
+
+@dataclass(frozen=True)
+class DefaultTerrain:
+    """How the default exp3 map is made (every number of it is here)."""
+
+    seed: int = 20190603
+    posting_m: float = 5.0  # [m] the paper's map had 1 m posts; 5 m keeps the file at ~2 MB
+    half_width_m: float = 4000.0  # x of the half map, doubled by reflection about x = 4000
+    height_m: float = 8000.0  # y extent
+    target_xy_m: tuple[float, float] = (4000.0, 4000.0)  # paper: target at (4000, 4000, 400) in the DTM frame
+    hill_top_m: float = 350.0  # paper: "50m above the top of a hill at 350m elevation"
+    elevation_range_m: tuple[float, float] = (0.0, 380.0)  # paper: "DTM elevations range from 0 to 380m"
+    quantum_m: float = 0.1  # stored in decimetres (uint16)
+    hills: int = 60  # random Gaussian hills
+    waves: int = 400  # random sinusoids: the rough texture
+    south_smooth_m: float = 2500.0  # below this y the texture and hills fade (the smoother southern site)
+
+
+DEFAULT = DefaultTerrain()
+DEFAULT_PATH = "data/dtm/exp3-default.npz"
+
+
+def reflect_join(elevation: np.ndarray, axis: str = "x") -> np.ndarray:
+    """The map joined with its mirror image along +x (or +y), sharing the seam posts:
+    (ny, nx) -> (ny, 2 nx - 1) for "x"."""
+    if axis == "x":
+        return np.concatenate([elevation, elevation[:, -2::-1]], axis=1)
+    if axis == "y":
+        return np.concatenate([elevation, elevation[-2::-1, :]], axis=0)
+    raise TerrainError(f"--double must be x, y or none, got {axis!r}")
+
+
+def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.ndarray]:
+    """The default map and its stored decimetre values (uint16), from `params` alone."""
+    rng = np.random.default_rng(params.seed)
+    post = params.posting_m
+    x = np.arange(round(params.half_width_m / post) + 1) * post  # (nx,)
+    y = np.arange(round(params.height_m / post) + 1) * post  # (ny,)
+    X, Y = np.meshgrid(x, y)  # (ny, nx)
+    # A valley meandering north-south, 1.5 km from the seam, 200 m deep.
+    centre = 2200.0 + 500.0 * np.sin(2 * np.pi * Y / 6000.0 + 0.7)
+    z = 200.0 * (1.0 - np.exp(-((X - centre) / 700.0) ** 2))
+    # Fades the texture and hills towards the south (low y): less terrain diversity there.
+    north = np.clip(Y / params.south_smooth_m, 0.25, 1.0)
+    # Hills and texture are sums of separable terms, f(x) g(y), summed as matrix products.
+    cx, cy = rng.uniform(0, params.half_width_m, params.hills), rng.uniform(0, params.height_m, params.hills)
+    amp, width = rng.uniform(20.0, 130.0, params.hills), rng.uniform(120.0, 600.0, params.hills)
+    gx = np.exp(-(x[None, :] - cx[:, None]) ** 2 / (2 * width[:, None] ** 2))  # (hills, nx)
+    gy = amp[:, None] * np.exp(-(y[None, :] - cy[:, None]) ** 2 / (2 * width[:, None] ** 2))  # (hills, ny)
+    relief = gy.T @ gx
+    # Rough texture: sinusoids with random directions, wavelengths 30 m to 1 km, amplitude
+    # 1.2 % of the wavelength; sin(a + b) = sin a cos b + cos a sin b splits x from y.
+    wavelength = np.exp(rng.uniform(np.log(30.0), np.log(1000.0), params.waves))
+    angle, phase = rng.uniform(0, np.pi, params.waves), rng.uniform(0, 2 * np.pi, params.waves)
+    k = 2 * np.pi / wavelength
+    ax = k[:, None] * np.cos(angle)[:, None] * x[None, :] + phase[:, None]  # (waves, nx)
+    by = k[:, None] * np.sin(angle)[:, None] * y[None, :]  # (waves, ny)
+    a = 0.012 * wavelength[:, None]
+    relief += (a * np.cos(by)).T @ np.sin(ax) + (a * np.sin(by)).T @ np.cos(ax)
+    z += north * relief
+    lo, hi = params.elevation_range_m
+    z = lo + (hi - lo) * (z - z.min()) / (z.max() - z.min())
+    # The target's hill: a smooth bump that puts its top at hill_top_m under the target.
+    tx, ty = params.target_xy_m
+    d2 = (X - tx) ** 2 + (Y - ty) ** 2
+    z += (params.hill_top_m - z[round(ty / post), round(tx / post)]) * np.exp(-d2 / (2 * 350.0 ** 2))
+    z = np.clip(z, lo, hi)
+    raw = np.round(reflect_join(z) / params.quantum_m).astype(np.uint16)
+    source = (f"gnc-meta default exp3 terrain (gnc_meta.terrain.DefaultTerrain, seed {params.seed}): valley and "
+              f"hills, {lo:g} to {hi:g} m, hill top {params.hill_top_m:g} m under the target at "
+              f"({tx:g}, {ty:g}) m, {post:g} m posts, reflected and joined along x")
+    terrain = TerrainMap((raw * params.quantum_m).astype(np.float32), post, (0.0, 0.0), source)
+    return terrain, raw
+
+
+def write_default(path: Path, params: DefaultTerrain = DEFAULT) -> str:
+    """Write the default map to `path`; its sha256."""
+    from gnc_meta import io
+
+    terrain, raw = generate_default(params)
+    data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
+    io.atomic_write(path, lambda p: p.write_bytes(data))
+    return io.sha256(data)
+
+
+# ----- import ------------------------------------------------------------------
+
+@dataclass
+class Raster:
+    """A source DTM: elevations with NaN holes, and its post spacing if the file says."""
+
+    elevation: np.ndarray  # (rows, cols) float64 [m], NaN = no data; row 0 is north (image order)
+    posting_m: tuple[float, float] | None  # (x, y) spacing [m]
+    description: str
+
+
+def _pds_value(value):
+    """A pvl quantity or number as a float."""
+    return float(getattr(value, "value", value))
+
+
+def read_pds(path: Path) -> Raster:
+    """A PDS3 image (.IMG with an attached label, or a detached .LBL beside it)."""
+    with warnings.catch_warnings():  # pvl 1.3 warns that its own Units class (<METERS/PIXEL>) is deprecated
+        warnings.simplefilter("ignore", PendingDeprecationWarning)
+        return _read_pds(path)
+
+
+def _read_pds(path: Path) -> Raster:
+    try:
+        import pvl
+    except ImportError:
+        raise TerrainError("reading PDS3 .IMG files needs pvl: pip install pvl") from None
+    label_path = next((p for p in (path.with_suffix(".LBL"), path.with_suffix(".lbl")) if p.is_file()), path)
+    try:
+        label = pvl.load(str(label_path))
+    except Exception as exc:
+        raise TerrainError(f"cannot read the PDS3 label of {path} ({type(exc).__name__}); is it a PDS3 image?") from None
+    if "IMAGE" not in label:
+        raise TerrainError(f"PDS3 label of {path} has no IMAGE object")
+    image = label["IMAGE"]
+    lines, samples, bits = int(image["LINES"]), int(image["LINE_SAMPLES"]), int(image["SAMPLE_BITS"])
+    sample_type = str(image["SAMPLE_TYPE"]).upper()
+    kinds = {("PC_REAL", 32): "<f4", ("IEEE_REAL", 32): ">f4", ("REAL", 32): ">f4", ("PC_REAL", 64): "<f8",
+             ("IEEE_REAL", 64): ">f8", ("LSB_INTEGER", 16): "<i2", ("MSB_INTEGER", 16): ">i2",
+             ("LSB_INTEGER", 32): "<i4", ("MSB_INTEGER", 32): ">i4"}
+    if (sample_type, bits) not in kinds:
+        raise TerrainError(f"{path}: unsupported SAMPLE_TYPE {sample_type} with {bits} bits")
+    pointer = label.get("^IMAGE")
+    record_bytes = int(label.get("RECORD_BYTES", 1))
+    if isinstance(pointer, (list, tuple)):  # ("FILE.IMG", record)
+        data_path, record = path.parent / str(pointer[0]), int(pointer[1])
+    else:
+        data_path, record = path, int(_pds_value(pointer)) if pointer is not None else 1
+    offset = record - 1 if getattr(pointer, "units", "") == "BYTES" else (record - 1) * record_bytes
+    dtype = np.dtype(kinds[(sample_type, bits)])
+    raw = np.fromfile(data_path, dtype=dtype, count=lines * samples, offset=offset)
+    if raw.size != lines * samples:
+        raise TerrainError(f"{data_path} is truncated: {raw.size} of {lines} x {samples} samples")
+    z = raw.reshape(lines, samples).astype(np.float64)
+    scale, base = _pds_value(image.get("SCALING_FACTOR", 1.0)), _pds_value(image.get("OFFSET", 0.0))
+    holes = ~np.isfinite(z)
+    for key in ("MISSING_CONSTANT", "CORE_NULL", "NULL"):
+        if key in image:
+            missing = image[key]
+            if isinstance(missing, int) and dtype.kind == "f" and missing > 2 ** 31:  # 16#FF7FFFFB#: float bits
+                missing = np.array([missing], np.uint32).view(np.float32)[0]
+            holes |= raw.reshape(lines, samples) == np.asarray(missing).astype(dtype)
+    if "VALID_MINIMUM" in image:
+        holes |= z < _pds_value(image["VALID_MINIMUM"])
+    z = np.where(holes, np.nan, base + scale * z)
+    posting = None
+    projection = label.get("IMAGE_MAP_PROJECTION")
+    if projection is not None and "MAP_SCALE" in projection:
+        spacing = _pds_value(projection["MAP_SCALE"])
+        if str(getattr(projection["MAP_SCALE"], "units", "METERS/PIXEL")).upper().startswith("KM"):
+            spacing *= 1000.0
+        posting = (spacing, spacing)
+    return Raster(z, posting, f"PDS3 {path.name} ({lines} x {samples})")
+
+
+def read_geotiff(path: Path) -> Raster:
+    try:
+        import rasterio
+    except ImportError:
+        raise TerrainError("reading GeoTIFF needs rasterio (pip install rasterio), or convert the map to .npy "
+                           "and pass --source-posting") from None
+    try:
+        with rasterio.open(path) as src:
+            z = src.read(1).astype(np.float64)
+            if src.nodata is not None:
+                z[z == src.nodata] = np.nan
+            a, e = src.transform.a, src.transform.e
+            posting = (abs(a), abs(e)) if src.crs is None or src.crs.is_projected else None
+    except rasterio.errors.RasterioError as exc:
+        raise TerrainError(f"cannot read GeoTIFF {path}: {exc}") from None
+    return Raster(z, posting, f"GeoTIFF {path.name}")
+
+
+def read_array(path: Path) -> Raster:
+    """.npy (one 2-D array) or .npz (key 'elevation', or its only array)."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        if isinstance(data, np.ndarray):
+            z = data
+        else:
+            with data:
+                keys = data.files
+                key = "elevation" if "elevation" in keys else (keys[0] if len(keys) == 1 else None)
+                if key is None:
+                    raise TerrainError(f"{path} holds {', '.join(keys)}; it needs an 'elevation' array")
+                z = data[key]
+    except TerrainError:
+        raise
+    except Exception as exc:
+        raise TerrainError(f"cannot read {path} ({type(exc).__name__}); it is truncated or not a numpy file") from None
+    if z.ndim != 2 or z.dtype.kind not in "iuf":
+        raise TerrainError(f"{path} holds a {z.dtype} array of shape {z.shape}, not a 2-D elevation map")
+    return Raster(z.astype(np.float64), None, f"{path.name} ({z.shape[0]} x {z.shape[1]})")
+
+
+def read_raster(path: Path) -> Raster:
+    if not path.is_file():
+        raise TerrainError(f"no such file {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".img":
+        return read_pds(path)
+    if suffix in (".tif", ".tiff"):
+        return read_geotiff(path)
+    if suffix in (".npy", ".npz"):
+        return read_array(path)
+    raise TerrainError(f"{path}: unknown DTM format {suffix!r}; use a PDS3 .IMG, a GeoTIFF, .npy or .npz")
+
+
+def fill_holes(z: np.ndarray) -> np.ndarray:
+    """No-data (NaN) cells filled, ring by ring, with the mean of their filled neighbours."""
+    z = z.copy()
+    holes = np.isnan(z)
+    while holes.any():
+        padded = np.pad(np.where(holes, 0.0, z), 1)
+        known = np.pad(~holes, 1).astype(np.float64)
+        total = sum(padded[1 + di:padded.shape[0] - 1 + di, 1 + dj:padded.shape[1] - 1 + dj]
+                    for di in (-1, 0, 1) for dj in (-1, 0, 1))
+        count = sum(known[1 + di:known.shape[0] - 1 + di, 1 + dj:known.shape[1] - 1 + dj]
+                    for di in (-1, 0, 1) for dj in (-1, 0, 1))
+        ring = holes & (count > 0)
+        z[ring] = total[ring] / count[ring]
+        holes &= ~ring
+    return z
+
+
+def resample(z: np.ndarray, spacing: tuple[float, float], posting: float) -> np.ndarray:
+    """Bilinear resampling of a (rows, cols) map with post spacing (x, y) to square posts."""
+    rows, cols = z.shape
+    nx = int(np.floor((cols - 1) * spacing[0] / posting + 1e-9)) + 1
+    ny = int(np.floor((rows - 1) * spacing[1] / posting + 1e-9)) + 1
+    if nx < 2 or ny < 2:
+        raise TerrainError(f"a {rows} x {cols} map at {spacing[0]:g} x {spacing[1]:g} m posts is smaller than "
+                           f"two {posting:g} m posts; pick a finer --posting")
+    fx = np.minimum(np.arange(nx) * posting / spacing[0], cols - 1)
+    fy = np.minimum(np.arange(ny) * posting / spacing[1], rows - 1)
+    j, i = np.minimum(fx.astype(int), cols - 2), np.minimum(fy.astype(int), rows - 2)
+    a, b = (fx - j)[None, :], (fy - i)[:, None]
+    return ((1 - b) * ((1 - a) * z[np.ix_(i, j)] + a * z[np.ix_(i, j + 1)])
+            + b * ((1 - a) * z[np.ix_(i + 1, j)] + a * z[np.ix_(i + 1, j + 1)]))
+
+
+@dataclass(frozen=True)
+class ImportOptions:
+    posting_m: float | None = None  # output posts [m]; None: the source's spacing (must be square)
+    source_posting_m: tuple[float, float] | None = None  # the source's (x, y) spacing when the file lacks it
+    nodata: float | None = None  # an extra no-data value
+    crop: tuple[int, int, int, int] | None = None  # (row0, col0, rows, cols) in source pixels
+    double: str = "x"  # reflect-and-join along "x", "y" or "none"
+    rezero: bool = True  # shift so the lowest elevation is 0 m (the paper's map: 0 to 380 m)
+
+
+def import_dtm(path: Path, out: Path, options: ImportOptions = ImportOptions()) -> tuple[TerrainMap, str]:
+    """Read `path`, process it as `options` say, write the terrain file `out`; (map, sha256)."""
+    from gnc_meta import io
+
+    raster = read_raster(path)
+    z = raster.elevation
+    if options.nodata is not None:
+        z = np.where(z == options.nodata, np.nan, z)
+    if options.crop is not None:
+        r0, c0, nr, nc = options.crop
+        if min(nr, nc) < 2 or r0 < 0 or c0 < 0 or r0 + nr > z.shape[0] or c0 + nc > z.shape[1]:
+            raise TerrainError(f"--crop {r0},{c0},{nr},{nc} is not inside the {z.shape[0]} x {z.shape[1]} map "
+                               "(row0,col0,rows,cols with at least 2 rows and columns)")
+        z = z[r0:r0 + nr, c0:c0 + nc]
+    valid = np.isfinite(z)
+    if not valid.any():
+        raise TerrainError(f"{path} has no valid elevation (every cell is no-data)")
+    rows, cols = np.nonzero(valid.any(axis=1))[0], np.nonzero(valid.any(axis=0))[0]
+    z = z[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]  # the valid bounding box
+    if min(z.shape) < 2:
+        raise TerrainError(f"{path} has valid elevations in a {z.shape[0]} x {z.shape[1]} box only; need 2 x 2")
+    z = fill_holes(z)
+    spacing = options.source_posting_m or raster.posting_m
+    if spacing is None:
+        raise TerrainError(f"{path} does not say its post spacing in metres; pass --source-posting M (or DX,DY)")
+    if not all(s > 0 and np.isfinite(s) for s in spacing):
+        raise TerrainError(f"source post spacing must be positive, got {spacing}")
+    posting = options.posting_m
+    if posting is None:
+        if abs(spacing[0] - spacing[1]) > 1e-9 * spacing[0]:
+            raise TerrainError(f"the source posts are {spacing[0]:g} x {spacing[1]:g} m; pass --posting M")
+        posting = spacing[0]
+    if not (posting > 0 and np.isfinite(posting)):
+        raise TerrainError(f"--posting must be a positive number of metres, got {posting}")
+    z = resample(z, spacing, posting)[::-1]  # image rows run south; terrain rows run north (+y)
+    if options.double != "none":
+        z = reflect_join(z, options.double)
+    if options.rezero:
+        z = z - z.min()
+    source = (f"{raster.description}, imported by gnc-meta dtm import: {posting:g} m posts"
+              + (f", crop {options.crop}" if options.crop else "")
+              + (f", reflected and joined along {options.double}" if options.double != "none" else "")
+              + (", lowest post at 0 m" if options.rezero else ""))
+    terrain = TerrainMap(np.ascontiguousarray(z, dtype=np.float32), float(posting), (0.0, 0.0), source)
+    data = terrain_bytes(terrain)
+    io.atomic_write(out, lambda p: p.write_bytes(data))
+    return terrain, file_sha256(out)

@@ -1,0 +1,188 @@
+"""Terrain import (PDS3, .npy, .npz, GeoTIFF), the default exp3 map, and bad terrain files.
+
+The real maps in tests/data/dtm/ (PROVENANCE.md there): a HiRISE DTM crop (Mars) as .npy and
+as a PDS3 .IMG with an attached label, and matplotlib's Earth DEM sample (.npz)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cli_helpers import assert_ok, assert_user_error, invoke
+from gnc_meta import terrain as tr
+from gnc_meta.experiments import exp3
+from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, read_terrain, terrain_bytes
+
+DATA = Path(__file__).parent / "data" / "dtm"
+MARS = DATA / "mars_dtm.npy"
+MARS_PDS = DATA / "mars_dtm_crop.IMG"
+EARTH = DATA / "jacksboro_fault_dem.npz"
+
+
+def test_pds3_image_reads_like_the_array_it_was_written_from():
+    raster = tr.read_pds(MARS_PDS)
+    source = np.load(MARS)
+    assert raster.posting_m == (1.01, 1.01)
+    assert np.isnan(raster.elevation[:, :3]).all() and np.isnan(raster.elevation[60, 40])  # MISSING_CONSTANT
+    keep = np.isfinite(raster.elevation)
+    assert keep.sum() == source.size - 3 * 120 - 1
+    np.testing.assert_array_equal(raster.elevation[keep], source.astype(np.float64)[keep])
+
+
+def test_import_pds3_fills_crops_resamples_and_doubles(tmp_path):
+    out = tmp_path / "mars.npz"
+    terrain, sha = tr.import_dtm(MARS_PDS, out, tr.ImportOptions(posting_m=1.0, double="x"))
+    assert sha == file_sha256(out)
+    # 67 valid columns of 1.01 m posts -> 67 posts of 1 m, doubled to 133; 120 rows -> 121 posts.
+    assert terrain.elevation_m.shape == (121, 133) and terrain.posting_m == 1.0
+    np.testing.assert_array_equal(terrain.elevation_m[:, :67], terrain.elevation_m[:, 66:][:, ::-1])  # mirrored
+    assert terrain.elevation_m.min() == 0.0  # re-zeroed
+    assert np.ptp(terrain.elevation_m) == pytest.approx(np.ptp(np.load(MARS)[:, 3:]), abs=0.5)
+    again = read_terrain(out, sha)
+    np.testing.assert_array_equal(again.elevation_m, terrain.elevation_m)
+    assert "PDS3" in again.source
+
+
+def test_import_is_deterministic_and_npy_matches_the_pds_path(tmp_path):
+    a, sha_a = tr.import_dtm(MARS, tmp_path / "a.npz", tr.ImportOptions(source_posting_m=(1.01, 1.01), posting_m=1.0,
+                                                                        crop=(0, 3, 120, 67)))
+    b, sha_b = tr.import_dtm(MARS, tmp_path / "b.npz", tr.ImportOptions(source_posting_m=(1.01, 1.01), posting_m=1.0,
+                                                                        crop=(0, 3, 120, 67)))
+    assert sha_a == sha_b  # same map, same bytes
+    pds, _ = tr.import_dtm(MARS_PDS, tmp_path / "p.npz", tr.ImportOptions(posting_m=1.0))
+    # The PDS fixture has one more hole (row 60, col 40), filled from its neighbours: it touches
+    # the 4 resampled posts around it, twice after the doubling.
+    diff = np.abs(pds.elevation_m - a.elevation_m)
+    assert (diff > 1e-4).sum() <= 8 and diff.max() < 2.0
+
+
+def test_import_earth_dem_npz_along_y_without_rezeroing(tmp_path):
+    terrain, _ = tr.import_dtm(EARTH, tmp_path / "earth.npz", tr.ImportOptions(
+        source_posting_m=(74.5, 92.5), posting_m=100.0, double="y", rezero=False))
+    z = terrain.elevation_m
+    assert z.shape[0] % 2 == 1 and z.shape[1] == int(402 * 74.5 / 100) + 1
+    assert 236.0 <= z.min() and z.max() <= 1076.0  # metres as stored
+    half = z.shape[0] // 2
+    np.testing.assert_array_equal(z[:half + 1], z[half:][::-1])
+
+
+def test_fill_holes_and_resample():
+    z = np.arange(16, dtype=np.float64).reshape(4, 4)
+    holed = z.copy()
+    holed[1, 1] = holed[2, 2] = np.nan
+    filled = tr.fill_holes(holed)
+    assert np.isfinite(filled).all() and filled[0, 0] == 0.0
+    assert 0 < filled[1, 1] < 15
+    plane = np.add.outer(2.0 * np.arange(5), 3.0 * np.arange(7))  # z = 3 x + 2 y on 1 m posts
+    out = tr.resample(plane, (1.0, 1.0), 0.5)
+    assert out.shape == (9, 13)
+    np.testing.assert_allclose(out, np.add.outer(np.arange(9) * 1.0, np.arange(13) * 1.5))  # bilinear: exact
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["missing.npy"], ["no such file"]),
+    ([str(MARS)], ["post spacing", "--source-posting"]),
+    ([str(MARS), "--source-posting", "1.01", "--crop", "0,0,500,10"], ["--crop"]),
+    ([str(MARS), "--source-posting", "1.01", "--posting", "500"], ["smaller than"]),
+    ([str(MARS), "--source-posting", "abc"], ["--source-posting"]),
+    ([str(MARS), "--source-posting", "1.01", "--double", "z"], ["--double"]),
+    ([str(DATA / "make_pds_fixture.py")], ["unknown DTM format"]),
+])
+def test_import_bad_input(tmp_path, args, needles):
+    out = tmp_path / "out.npz"
+    assert_user_error(invoke("dtm", "import", *args, "--out", out), *needles)
+    assert not out.exists()
+
+
+def test_import_refuses_all_nodata_and_truncated_files(tmp_path):
+    empty = tmp_path / "empty.npy"
+    np.save(empty, np.full((10, 10), np.nan))
+    assert_user_error(invoke("dtm", "import", empty, "--source-posting", "1", "--out", tmp_path / "o.npz"), "no-data")
+    cut = tmp_path / "cut.IMG"
+    cut.write_bytes(MARS_PDS.read_bytes()[:20_000])
+    assert_user_error(invoke("dtm", "import", cut, "--out", tmp_path / "o.npz"), "truncated")
+    short = tmp_path / "short.npy"
+    short.write_bytes(MARS.read_bytes()[:1000])
+    assert_user_error(invoke("dtm", "import", short, "--source-posting", "1", "--out", tmp_path / "o.npz"),
+                      "truncated")
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_import_cli_writes_and_refuses_to_overwrite(tmp_path):
+    out = tmp_path / "mars.npz"
+    result = assert_ok(invoke("dtm", "import", MARS_PDS, "--posting", "1", "--out", out))
+    assert file_sha256(out) in result.output
+    assert_user_error(invoke("dtm", "import", MARS_PDS, "--out", out), "exists", "--force")
+
+
+def test_geotiff_needs_rasterio(tmp_path):
+    tif = tmp_path / "map.tif"
+    tif.write_bytes(b"II*\x00")
+    try:
+        import rasterio  # noqa: F401
+    except ImportError:
+        assert_user_error(invoke("dtm", "import", tif, "--out", tmp_path / "o.npz"), "rasterio", "pip install")
+    else:
+        assert_user_error(invoke("dtm", "import", tif, "--out", tmp_path / "o.npz"), "GeoTIFF")
+
+
+# ----- the default map -----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def default():
+    return read_terrain(exp3.TERRAIN_PATH, exp3.TERRAIN_SHA256)
+
+
+def test_default_terrain_is_the_papers_shape(default):
+    p = tr.DEFAULT
+    z = default.elevation_m
+    assert default.posting_m == p.posting_m and z.shape == (1601, 1601)
+    assert default.extent_m == (0.0, 8000.0, 0.0, 8000.0)  # 8 km x 8 km after doubling
+    assert z.min() == 0.0 and z.max() == pytest.approx(380.0)  # "elevations range from 0 to 380m"
+    assert default.elevation_at(4000.0, 4000.0) == pytest.approx(350.0)  # the hill top under the target
+    assert default.elevation_at(4000.0, 1000.0) == pytest.approx(exp3.SOUTH_GROUND_M, abs=1e-4)
+    np.testing.assert_array_equal(z[:, :801], z[:, 800:][:, ::-1])  # reflected and joined along x
+    for spec in exp3.EXPERIMENTS:
+        assert default.covers(spec.sim.observation.surface.cover_m)
+    # The southern site is smoother (the paper: performance degrades there).
+    rough = [np.abs(np.diff(z[i - 100:i + 100, 700:900], axis=1)).mean() for i in (200, 800)]
+    assert rough[0] < 0.7 * rough[1]
+
+
+def test_default_terrain_regenerates_the_committed_file(default, tmp_path):
+    out = tmp_path / "default.npz"
+    sha = tr.write_default(out)
+    if sha != exp3.TERRAIN_SHA256:  # another BLAS or libm may round a post the other way
+        regenerated = read_terrain(out).elevation_m
+        assert np.abs(regenerated - default.elevation_m).max() <= tr.DEFAULT.quantum_m + 1e-6
+        assert (regenerated != default.elevation_m).mean() < 1e-4
+
+
+# ----- bad terrain files where an experiment reads them --------------------------
+
+def small_terrain(path: Path, posting=100.0, size_m=8000.0, value=150.0) -> str:
+    n = int(size_m / posting) + 1
+    z = np.full((n, n), value, np.float32)
+    z[0, 0], z[-1, -1] = 0.0, 380.0
+    path.write_bytes(terrain_bytes(TerrainMap(z, posting, (0.0, 0.0), "test")))
+    return file_sha256(path)
+
+
+def test_read_terrain_refuses_bad_files(tmp_path):
+    good = tmp_path / "good.npz"
+    sha = small_terrain(good)
+    assert read_terrain(good, sha).elevation_m.shape == (81, 81)
+    with pytest.raises(TerrainError, match="does not exist"):
+        read_terrain(tmp_path / "missing.npz")
+    with pytest.raises(TerrainError, match="sha256"):
+        read_terrain(good, "0" * 64)
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[:500])
+    with pytest.raises(TerrainError, match="truncated"):
+        read_terrain(cut)
+    holes = tmp_path / "holes.npz"
+    holes.write_bytes(terrain_bytes(TerrainMap(np.full((5, 5), np.nan, np.float32), 1.0)))
+    with pytest.raises(TerrainError, match="no-data"):
+        read_terrain(holes)
