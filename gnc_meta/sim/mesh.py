@@ -8,9 +8,9 @@ beams are cast on, exactly (every facet is tested; no nearest-vertex approximati
   converts it to metres (km -> m, checked against the stated mean radius) and refuses a
   mesh that is not watertight: a ray could pass through a hole.
 * `MeshCaster` is the `Surface` (gnc_meta.sim.surfaces) for a spec: batched ray casts with
-  Intel Embree through embreex (about 10^6 rays/s here), or, where embreex is missing, an
-  exact pure-torch Moller-Trumbore test of every ray against every facet (slower: see
-  benchmarks/bench_raycast.py), after a one-line notice.
+  Intel Embree through embreex (2 to 3 million rays/s on this project's busy 2-core machine),
+  or, where embreex is missing, an exact pure-torch Moller-Trumbore test of every ray against
+  every facet (a few hundred rays/s there: benchmarks/bench_raycast.py), after a one-line notice.
 
 Frame (docs/fidelity.md). The paper lands at the pole, 250 m from the centre, in the
 target-centred frame r = r_a - (0, 0, 250) m of exp5, where landing is z < 0. The shape
