@@ -5,8 +5,9 @@ random position at the designated elevation. [...] We then checked what the meas
 model returned from that lander position, with the error being the difference."
 
 For each elevation (DTM frame): 10,000 ground points drawn uniformly over the map (on the
-surface), 10,000 lander positions drawn uniformly over the map at that elevation; the beam
-runs from the lander towards its ground point. Truth is the exact ray cast (which can stop
+surface), 10,000 lander positions drawn uniformly over the map at that elevation (with
+`max_offset_m`: uniformly within that horizontal distance of the ground point, kept on the
+map, for beam-like geometry); the beam runs from the lander towards its ground point. Truth is the exact ray cast (which can stop
 short of the ground point where terrain hides it); error = fast model - exact, in metres.
 mean and std are of the signed error, max of its magnitude; miss % is the share of beams
 for which the fast model has a plane meeting point outside the map and returns the range to
@@ -16,6 +17,7 @@ the middle plane (our reading: the paper does not define it); wrong % is the sha
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -34,7 +36,13 @@ OUT_DIR = "altimeter-accuracy"
 CAPTION = "Experiment3: Altimeter Error as function of lander elevation (m)"
 
 
-def accuracy(terrain: HeightField, rays: int = 10_000, seed: int = 0) -> pd.DataFrame:
+def out_name(max_offset_m: float | None) -> str:
+    """The results folder: altimeter-accuracy, or altimeter-accuracy@max_offset_m=D."""
+    return OUT_DIR if max_offset_m is None else f"{OUT_DIR}@max_offset_m={max_offset_m:g}"
+
+
+def accuracy(terrain: HeightField, rays: int = 10_000, seed: int = 0,
+             max_offset_m: float | None = None) -> pd.DataFrame:
     """One row per elevation: ours (mean, std, max, miss %, wrong %) beside the paper's."""
     spec = replace(terrain, target_m=(0.0, 0.0, 0.0), cover_m=None)  # rays given in the DTM frame
     fast = HeightFieldSurface(replace(spec, model="fast"))
@@ -48,6 +56,11 @@ def accuracy(terrain: HeightField, rays: int = 10_000, seed: int = 0) -> pd.Data
     for elevation in ELEVATIONS_M:
         ground_xy = lo + size * torch.rand(rays, 2, generator=generator, dtype=torch.float64)
         lander_xy = lo + size * torch.rand(rays, 2, generator=generator, dtype=torch.float64)
+        if max_offset_m is not None:  # uniform in the disc of that radius about the ground point
+            u = torch.rand(rays, 2, generator=generator, dtype=torch.float64)
+            radius, angle = max_offset_m * u[:, 0].sqrt(), 2 * math.pi * u[:, 1]
+            offset = torch.stack([radius * angle.cos(), radius * angle.sin()], dim=1)
+            lander_xy = torch.minimum(torch.maximum(ground_xy + offset, lo), lo + size)
         ground = torch.cat([ground_xy, exact.height(flat, ground_xy[:, 0], ground_xy[:, 1])[:, None]], dim=1)
         lander = torch.cat([lander_xy, torch.full((rays, 1), elevation, dtype=torch.float64)], dim=1)
         d = (ground - lander) / (ground - lander).norm(dim=-1, keepdim=True)
@@ -77,9 +90,9 @@ def to_latex(frame: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-def save(frame: pd.DataFrame, results_dir: Path, config: dict, wall_s: float) -> Path:
-    """table.csv, table.tex and manifest.json under RESULTS_DIR/altimeter-accuracy/, as one set."""
-    out = io.ensure_dir(results_dir / OUT_DIR)
+def save(frame: pd.DataFrame, results_dir: Path, config: dict, wall_s: float, name: str = OUT_DIR) -> Path:
+    """table.csv, table.tex and manifest.json under RESULTS_DIR/<name>/, as one set."""
+    out = io.ensure_dir(results_dir / name)
     csv = frame.to_csv(index=False, float_format="%.6g").encode()
     tex = to_latex(frame).encode()
     manifest = {**config, "code": io.code_version(), "environment": io.environment(),

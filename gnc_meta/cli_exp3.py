@@ -87,6 +87,9 @@ def altimeter_accuracy(
     experiment: str = typer.Option("exp3", "--experiment", help="Experiment whose terrain to use."),
     rays: int = typer.Option(10_000, "--rays", help="Random beams per elevation (the paper: 10,000)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the random beams."),
+    max_offset: Optional[float] = typer.Option(None, "--max-offset-m", help="Draw each lander within this horizontal "
+                                               "distance [m] of its ground point (default: anywhere on the map, the "
+                                               "paper's text); results go to altimeter-accuracy@max_offset_m=D/."),
     results_dir: Path = RESULTS_DIR,
 ):
     """The paper's altimeter-error table: fast plane-stack model minus the exact ray cast, for
@@ -100,23 +103,27 @@ def altimeter_accuracy(
 
     positive("--rays", rays)
     check_seed(seed)
+    if max_offset is not None and not 0 < max_offset < float("inf"):
+        raise UserError(f"--max-offset-m must be a positive number of metres, got {max_offset:g}")
     spec = experiments.get(experiment)
     terrain = getattr(spec.sim.observation, "surface", None)
     if not isinstance(terrain, HeightField):
         raise UserError(f"{experiment} has no terrain map; use an experiment 3 variant (exp3, exp3-pointing, ...)")
     start = time.perf_counter()
-    frame = acc.accuracy(terrain, rays, seed)
+    frame = acc.accuracy(terrain, rays, seed, max_offset)
     wall = time.perf_counter() - start
     out = acc.save(frame, results_dir, {"experiment": experiment, "rays": rays, "seed": seed,
-                                        "terrain": to_jsonable(terrain)}, wall)
-    table = RichTable(title=f"{acc.CAPTION}\n[dim]ours ({rays:,} beams per elevation) | paper[/]")
+                                        "max_offset_m": max_offset, "terrain": to_jsonable(terrain)},
+                   wall, acc.out_name(max_offset))
+    where = "anywhere on the map" if max_offset is None else f"within {max_offset:g} m of their ground points"
+    table = RichTable(title=f"{acc.CAPTION}\n[dim]ours ({rays:,} beams per elevation, landers {where}) | paper[/]")
     for column in ("elevation", "mean", "std", "max", "miss %", "wrong %"):
         table.add_column(column, justify="right")
     for column in ("paper mean", "paper std", "paper max", "paper miss %"):
         table.add_column(column, justify="right", style="cyan")
     for _, row in frame.iterrows():
         table.add_row(f"{row.elevation_m:.0f}", f"{row.mean_m:.0f}", f"{row.std_m:.0f}", f"{row.max_m:.0f}",
-                      f"{row.miss_pct:.1f}", f"{row.wrong_pct:.1f}", *(str(row[c]) for c in (
+                      f"{row.miss_pct:.1f}", f"{row.wrong_pct:.1f}", *(f"{row[c]:g}" for c in (
                           "paper_mean_m", "paper_std_m", "paper_max_m", "paper_miss_pct")))
     console.print(table)
     console.print(f"[dim]miss %: the fast model fell back to the middle plane; wrong %: |error| > "
