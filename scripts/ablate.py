@@ -26,7 +26,10 @@ def parse_value(text: str):
     lowered = text.lower()
     if lowered in ("true", "false"):
         return lowered == "true"
-    return float(text)
+    try:
+        return int(text)  # integer fields (episodes_per_update, unroll_steps) stay integers
+    except ValueError:
+        return float(text)
 
 
 def main() -> None:
