@@ -65,6 +65,8 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
             outcomes = (summary or {}).get("outcomes", {})
             row["within_limits"] = (summary or {}).get("success_rate")
             row["timeouts"], row["diverged"] = outcomes.get("timeout"), outcomes.get("diverged")
+            if spec.sim.glideslope_constraint is not None:  # exp3: episodes the constraint ended
+                row["glideslope_ended"] = outcomes.get("glideslope")
             for s in STATS:
                 row[f"ours_{s}"] = summary[key][s] * scale if summary else None
             height = (summary or {}).get(evaluation.TOUCHDOWN_HEIGHT)  # exp6: above the shape model
@@ -144,6 +146,9 @@ def not_landed_notes(table: Table) -> list[str]:
             parts.append(f"{timeouts:,} ended at the time limit")
         if diverged:
             parts.append(f"{diverged:,} diverged")
+        ended = row.get("glideslope_ended")
+        if ended is not None and not pd.isna(ended) and int(ended):
+            parts.append(f"{int(ended):,} left the glideslope constraint's cone")
         if parts:
             notes.append(f"{row['label']}: {' and '.join(parts)} (of {int(row['episodes']):,} test episodes); "
                          "their terminal state is where they stopped, not a touchdown.")

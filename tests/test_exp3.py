@@ -87,6 +87,7 @@ def test_tiny_training_then_evaluation(tmp_path):
     assert len(episodes) == 200 and set(episodes["outcome"]) <= {"landed", "glideslope", "timeout", "diverged"}
     result = assert_ok(invoke("table", "exp3", "--csv", "--results-dir", tmp_path))
     assert "Experiment 3" in result.output and "131" in result.output  # the paper's RL mean beside ours
+    assert "left the glideslope constraint's cone" in result.output  # an untrained policy leaves it
     import json
 
     manifest = json.loads((tmp_path / "exp3" / "mlp" / "manifest.json").read_text())
