@@ -68,8 +68,8 @@ class TrainConfig:
     rescale_before_update: bool = False
     """Fit each update on the rollout's observations rescaled by the scaler that the rollout
     just updated, with the old log-probabilities recomputed on them (the authors' code, per
-    issue 9; not yet tried here at full budget). False: fit on the observations as the policy
-    saw them."""
+    issue 9). Tried on exp1 GRU-20 at the full budget: no measurable effect (docs/findings.md),
+    so off. False: fit on the observations as the policy saw them."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
