@@ -51,11 +51,12 @@ from pathlib import Path
 
 import torch
 
-from gnc_meta import experiments
+from gnc_meta import experiments, layout
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.guidance.networks import policy_sizes, value_sizes
 from gnc_meta.learning.ppo import PPO, collect, lander_factory
-from gnc_meta.learning.train import CURVE_FILE, config_for
+from gnc_meta.layout import CURVE_FILE
+from gnc_meta.learning.train import config_for
 from gnc_meta.sim.lander import LanderSim
 
 POLICIES = ("mlp", "gru1", "gru20", "gru60")
@@ -116,7 +117,7 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int) -> dict:
 
 def real_curve(results_dir: Path, exp_name: str, policy_name: str, budget_updates: int) -> dict | None:
     """Figures of the real training from its learning_curve.csv (None if absent or empty)."""
-    path = results_dir / exp_name / policy_name / CURVE_FILE
+    path = layout.row_dir(results_dir, exp_name, policy_name) / CURVE_FILE
     if not path.exists():
         return None
     import pandas as pd

@@ -18,14 +18,13 @@ the middle plane (our reading: the paper does not define it); wrong % is the sha
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
 import torch
 
-from gnc_meta import io
+from gnc_meta import io, layout
 from gnc_meta.sim.heightfield import HeightField, HeightFieldSurface
 
 ELEVATIONS_M = (500.0, 600.0, 700.0, 800.0)
@@ -92,14 +91,12 @@ def to_latex(frame: pd.DataFrame) -> str:
 
 def save(frame: pd.DataFrame, results_dir: Path, config: dict, wall_s: float, name: str = OUT_DIR) -> Path:
     """table.csv, table.tex and manifest.json under RESULTS_DIR/<name>/, as one set."""
-    out = io.ensure_dir(results_dir / name)
+    out = io.ensure_dir(layout.experiment_dir(results_dir, name))
     csv = frame.to_csv(index=False, float_format="%.6g").encode()
     tex = to_latex(frame).encode()
-    manifest = {**config, "code": io.code_version(), "environment": io.environment(),
-                "timing": {"wall_s": round(wall_s, 3)},
-                "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "files": {"table.csv": io.sha256(csv), "table.tex": io.sha256(tex)}}
+    tables = {layout.TABLE_CSV_FILE: csv, layout.TABLE_TEX_FILE: tex}
+    manifest = io.manifest("altimeter-accuracy", config, {"wall_s": round(wall_s, 3)}, tables)
     with io.dir_lock(out):
-        io.write_set(out, {"table.csv": csv, "table.tex": tex, "manifest.json": io.json_text(manifest).encode()},
-                     marker="manifest.json")
+        io.write_set(out, {**tables, layout.MANIFEST_FILE: io.json_text(manifest).encode()},
+                     marker=layout.MANIFEST_FILE)
     return out

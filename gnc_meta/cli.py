@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import math
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -54,23 +53,8 @@ def main(version: bool = typer.Option(False, "--version", callback=_version, is_
 
 
 def get_experiment(name: str):
-    """A registered experiment, or a variant written as NAME@key=value,key=value
-    (the directory names that `run` gives experiments with changed options)."""
-    base, _, changes = name.partition("@")
-    spec = experiments.get(base)
-    if not changes:
-        return spec
-    values = {}
-    for item in changes.split(","):
-        key, eq, value = item.partition("=")
-        if not eq or key not in SIM_OPTIONS:
-            raise UserError(f"bad variant {item!r} in {name!r}; use key=value with key one of {', '.join(SIM_OPTIONS)}")
-        try:
-            values[key] = float(value)
-        except ValueError:
-            raise UserError(f"bad value {value!r} for {key} in {name!r}; expected a number") from None
-        check_sim_option(key, values[key], f"{key} in {name!r}")
-    return variant(spec, **values)
+    """A registered experiment or a variant NAME@key=value,... (experiments/variants.py)."""
+    return experiments.get_variant(name)
 
 
 def positive(name: str, value: int) -> int:
@@ -125,7 +109,7 @@ def evaluate(
     under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/).
     Every training seed found is evaluated, all on the same test episodes."""
     from gnc_meta.guidance.catalog import parse_policy
-    from gnc_meta.guidance.loading import available_policies, load_controller, trained_seeds
+    from gnc_meta.controllers import available_policies, load_controller, trained_seeds
     from gnc_meta.io import ensure_dir
     from gnc_meta.shapes import check_surfaces
 
@@ -165,9 +149,9 @@ def evaluate(
 @user_errors
 def table(
     experiment: List[str] = typer.Argument(..., help="Experiment(s) whose tables to print."),
-    latex: bool = typer.Option(False, "--latex", help="Also write RESULTS_DIR/<experiment>/table.tex and print it."),
-    csv: bool = typer.Option(False, "--csv", help="Also write RESULTS_DIR/<experiment>/table.csv "
-                             "(and table_seeds.csv with --seeds)."),
+    latex: bool = typer.Option(False, "--latex", help="Print the LaTeX tables, and write them as --csv does."),
+    csv: bool = typer.Option(False, "--csv", help="Write RESULTS_DIR/<experiment>/table.csv, table.tex and "
+                             "table_manifest.json (and table_seeds.csv with --seeds)."),
     seeds: bool = typer.Option(False, "--seeds", help="Also show, for rows trained with several seeds, the mean "
                                "and max over training seeds of each statistic (the table's row is seed 0)."),
     results_dir: Path = RESULTS_DIR,
@@ -233,11 +217,12 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
     for note in tables.not_landed_notes(built[0]):
         console.print(f"[yellow]note[/] {note}", highlight=False)
     if latex:
-        path = tables.write_latex(spec, built, results_dir)
         console.print(tables.to_latex(spec, built), markup=False, highlight=False)
-        console.print(f"wrote {path}")
-    if csv:
-        console.print(f"wrote {tables.write_csv(built, spec, results_dir)}")
+    if latex or csv:
+        from gnc_meta import stages
+
+        for path in stages.write_tables(spec, results_dir):
+            console.print(f"wrote {path}")
 
 
 # ----- training --------------------------------------------------------------
@@ -278,16 +263,15 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
 
     import torch
 
-    from gnc_meta.learning.train import config_for, train
-    from gnc_meta.shapes import check_surfaces
+    from gnc_meta import stages
+    from gnc_meta.learning.train import config_for
 
     if episodes is not None:
         positive("--episodes", episodes)
     positive("--threads", threads)
     check_seed(seed)
-    check_surfaces(spec)  # a bad shape model is refused before a results directory is made
     torch.set_num_threads(threads)
-    cfg = config_for(pid, episodes, spec)
+    cfg = config_for(pid, episodes, spec)  # for the progress bar's length
     board = None
     if tensorboard is not None:
         from gnc_meta.learning.tensorboard import TensorBoardLog, run_dir
@@ -307,7 +291,7 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
                 board.log(row)
 
         try:
-            result = train(spec, pid, cfg, seed, results_dir, resume=resume, restart=restart, on_update=on_update)
+            result = stages.train_row(spec, pid, seed, results_dir, episodes, resume, restart, on_update)
         except KeyboardInterrupt:
             err_console.print("interrupted: checkpoint saved; continue with --resume")
             raise typer.Exit(130) from None
@@ -325,27 +309,15 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
 
 def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controller=None, train_seed: int = 0):
     """Test one trained seed of a row (`seed`: the test episodes; `train_seed`: which policy)."""
-    from gnc_meta import evaluation, layout
-    from gnc_meta.guidance.loading import load_controller, policy_path
-    from gnc_meta.io import to_jsonable
+    from gnc_meta import stages
+    from gnc_meta.controllers import load_controller
 
     controller = controller or load_controller(spec, pid, results_dir, train_seed)
     with _progress() as bar:
         name = pid.name + (f" (training seed {train_seed})" if train_seed else "")
         task = bar.add_task(f"{spec.name} {name}", total=episodes)
-        result = evaluation.evaluate(spec.sim, controller, episodes, seed,
+        result = stages.evaluate_row(spec, pid, episodes, seed, results_dir, controller, train_seed,
                                      on_step=lambda k: bar.advance(task, k))
-    config = {"experiment": spec.name, "policy": pid.name, "episodes": episodes, "seed": seed,
-              "sim": to_jsonable(spec.sim), "controller": to_jsonable(getattr(controller, "config", None))}
-    if pid.learned:
-        import hashlib
-
-        path = policy_path(results_dir, spec.name, pid, train_seed)
-        config["train_seed"] = train_seed
-        config["policy_file"] = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
-    elif getattr(controller, "source", None):  # an external agent (gnc_meta.guidance.external)
-        config["policy_file"] = controller.source
-    evaluation.save(result, layout.seed_dir(results_dir, spec.name, pid.name, train_seed), config)
     s = result.summary
     console.print(
         f"  |r_f| {s['position_m']['mean']:.2f}/{s['position_m']['sigma']:.2f}/{s['position_m']['max']:.2f} m  "
@@ -393,9 +365,8 @@ app.add_typer(run_app, name="run")
 
 def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir):
     """Train (if needed) and evaluate the chosen policy, or every row of the paper's table; refresh the table."""
-    from gnc_meta import tables
+    from gnc_meta import stages
     from gnc_meta.guidance.catalog import parse_policy
-
     from gnc_meta.learning.train import check_resume_restart
 
     positive("--eval-episodes", eval_episodes)
@@ -407,121 +378,39 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
         if row.learned:
             do_train(spec, row, episodes, seed, resume, restart, results_dir, threads)
         do_evaluate(spec, row, eval_episodes, TEST_SEED, results_dir, train_seed=seed if row.learned else 0)
-    built = tables.build(spec, results_dir)
-    tables.write_csv(built, spec, results_dir)
-    tables.write_latex(spec, built, results_dir)
+    stages.write_tables(spec, results_dir)
     print_tables(spec, results_dir)
 
 
-def variant(spec, **changes):
-    """`spec` with some simulator fields changed; results go to a directory named after the changes."""
-    from dataclasses import replace
-
-    changed = {k: v for k, v in changes.items() if v is not None}
-    if not changed:
-        return spec
-    sims = []
-    for sim in (spec.sim, spec.training_sim):
-        for key, value in changed.items():
-            sim = SIM_OPTIONS[key](sim, value)
-        sims.append(sim)
-    suffix = ",".join(f"{k}={v:g}" for k, v in sorted(changed.items()))
-    return replace(spec, name=f"{spec.name}@{suffix}", sim=sims[0], train_sim=sims[1])
-
-
-def _with_failure(sim, **kw):
-    from dataclasses import replace
-
-    return replace(sim, engine_failure=replace(sim.engine_failure, **kw))
-
-
-def _with_bias(sim, p):
-    from dataclasses import replace
-
-    from gnc_meta.sim.spec import box
-
-    b = box(*[(-p, p)] * 3)
-    return replace(sim, bias=replace(sim.bias, position=b, velocity=b))
-
-
-def _with_isp(sim, isp):
-    from dataclasses import replace
-
-    return replace(sim, vehicle=replace(sim.vehicle, isp_s=isp))
-
-
-def check_sim_option(key: str, value: float, name: str) -> float:
-    """`value` of physics option `key` (SIM_OPTIONS), or a UserError giving its range."""
-    if key == "failure_prob":
-        ok, expected = 0 <= value <= 1, "a probability from 0 to 1"
-    elif key in ("lateral_factor", "vertical_factor"):  # a failed engine keeps 1 / factor of its thrust
-        ok, expected = 1 <= value < math.inf, "a finite divisor of the failed thrust, at least 1"
-    else:
-        ok, expected = 0 < value < math.inf, "a finite positive number"
-    if not ok:  # NaN fails every comparison, so it is refused here too
-        raise UserError(f"{name} must be {expected}, got {value:g}")
-    return value
-
-
-SIM_OPTIONS = {
-    "lateral_factor": lambda sim, v: _with_failure(sim, lateral_factor=v),
-    "vertical_factor": lambda sim, v: _with_failure(sim, vertical_factor=v),
-    "failure_prob": lambda sim, v: _with_failure(sim, probability=v),
-    "isp": _with_isp,
-    "bias": _with_bias,
-}
-
-
-def _shared_run_help(name: str) -> str:
-    spec = experiments.get(name)
-    return (f"{spec.description}. Reproduces {spec.reproduces}. With no policy chosen, trains and "
-            "evaluates every row of the paper's table.")
-
-
-def _register_run(name: str, extra_options: dict):
-    """Add `gnc-meta run NAME` with the shared options plus the experiment's own."""
+def _register_run(spec):
+    """Add `gnc-meta run NAME` with the shared options plus the experiment's physics options."""
     import inspect
 
-    def command(policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir, **extra):
-        for key, value in extra.items():
-            if value is not None:
-                check_sim_option(key, value, f"--{key.replace('_', '-')}")
-        spec = variant(experiments.get(name), **extra)
-        run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir)
+    from gnc_meta.experiments.variants import SIM_OPTIONS, variant
 
-    params = [
-        inspect.Parameter("policy", inspect.Parameter.KEYWORD_ONLY, default=POLICY, annotation=Optional[str]),
-        inspect.Parameter("steps", inspect.Parameter.KEYWORD_ONLY, default=STEPS, annotation=Optional[int]),
-        inspect.Parameter("episodes", inspect.Parameter.KEYWORD_ONLY, default=TRAIN_EPISODES, annotation=Optional[int]),
-        inspect.Parameter("seed", inspect.Parameter.KEYWORD_ONLY, default=SEED, annotation=int),
-        inspect.Parameter("resume", inspect.Parameter.KEYWORD_ONLY, default=RESUME, annotation=bool),
-        inspect.Parameter("restart", inspect.Parameter.KEYWORD_ONLY, default=RESTART, annotation=bool),
-        inspect.Parameter("threads", inspect.Parameter.KEYWORD_ONLY, default=THREADS, annotation=int),
-        inspect.Parameter("eval_episodes", inspect.Parameter.KEYWORD_ONLY, default=EVAL_EPISODES, annotation=int),
-        inspect.Parameter("results_dir", inspect.Parameter.KEYWORD_ONLY, default=RESULTS_DIR, annotation=Path),
-    ] + [inspect.Parameter(key, inspect.Parameter.KEYWORD_ONLY, default=opt, annotation=Optional[float])
-         for key, opt in extra_options.items()]
-    command.__signature__ = inspect.Signature(params)
+    name = spec.name
+
+    def command(policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir, **extra):
+        run_experiment(variant(experiments.get(name), **extra), policy, steps, episodes, seed, resume, restart,
+                       threads, eval_episodes, results_dir)
+
+    shared = {"policy": (POLICY, Optional[str]), "steps": (STEPS, Optional[int]),
+              "episodes": (TRAIN_EPISODES, Optional[int]), "seed": (SEED, int), "resume": (RESUME, bool),
+              "restart": (RESTART, bool), "threads": (THREADS, int), "eval_episodes": (EVAL_EPISODES, int),
+              "results_dir": (RESULTS_DIR, Path)}
+    shared |= {key: (typer.Option(None, "--" + key.replace("_", "-"), help=SIM_OPTIONS[key].help), Optional[float])
+               for key in spec.options}
+    command.__signature__ = inspect.Signature([
+        inspect.Parameter(key, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
+        for key, (default, annotation) in shared.items()])
     command.__name__ = f"run_{name}"
-    command.__doc__ = _shared_run_help(name)
+    command.__doc__ = (f"{spec.description}. Reproduces {spec.reproduces}. With no policy chosen, trains and "
+                       "evaluates every row of the paper's table.")
     run_app.command(name)(user_errors(command))
 
 
-_register_run("mars", {})
-_register_run("exp1", {
-    "lateral_factor": typer.Option(None, "--lateral-factor", help="Divisor of the failed x or y thrust (paper tables: 2.5; training: 2)."),
-    "vertical_factor": typer.Option(None, "--vertical-factor", help="Divisor of the z thrust on failure (paper: 1.5)."),
-    "failure_prob": typer.Option(None, "--failure-prob", help="Probability of an engine failure per episode (paper: 0.5)."),
-})
-_register_run("exp2", {
-    "isp": typer.Option(None, "--isp", help="Specific impulse in s (paper: 225 / 6 = 37.5)."),
-})
-_register_run("mars-gravity", {})
-_register_run("asteroid", {})
-_register_run("exp5", {})
-_register_run("exp4", {
-    "bias": typer.Option(None, "--bias", help="Half-width of the per-axis bias fractions p_r, p_v (paper: 0.1)."),
-})
+for _spec in experiments.REGISTRY.values():  # one `run` subcommand per registered experiment
+    _register_run(_spec)
 
 
 MAX_TRAJECTORIES = 1000
@@ -538,10 +427,10 @@ def plot(
 ):
     """Write the learning curves (PNG, like the paper's figures) and sampled closed-loop
     trajectories of a policy to RESULTS_DIR/<experiment>/<policy>/."""
-    from gnc_meta import evaluation, plots
-    from gnc_meta.guidance.loading import load_controller
+    from gnc_meta import evaluation, layout, plots
+    from gnc_meta.controllers import load_controller
     from gnc_meta.io import read_csv
-    from gnc_meta.learning.train import CURVE_COLUMNS, CURVE_FILE
+    from gnc_meta.learning.train import CURVE_COLUMNS
 
     positive("--trajectories", trajectories)
     if trajectories > MAX_TRAJECTORIES:
@@ -551,20 +440,20 @@ def plot(
     pid = resolve_policy(policy, steps)
     if pid is None:
         raise UserError("choose a policy: --policy mlp|drdv, or --steps T for a T-step GRU")
-    out_dir = results_dir / spec.name / pid.name
+    out_dir = layout.row_dir(results_dir, spec.name, pid.name)
     written = []
     if pid.learned:
-        curve_path = out_dir / CURVE_FILE
+        curve_path = out_dir / layout.CURVE_FILE
         if not curve_path.exists():
             raise UserError(f"no learning curve at {curve_path}; run: gnc-meta train {spec.name} "
                             + (f"--steps {pid.steps}" if pid.steps else f"--policy {pid.kind}"))
         curve = read_csv(curve_path, CURVE_COLUMNS, fix="delete it and train again with --restart")
         written.append(plots.save(plots.learning_curves(curve, f"{spec.name} {pid.label}"),
-                                  out_dir / "learning_curve.png"))
+                                  out_dir / layout.CURVE_PLOT_FILE))
     controller = load_controller(spec, pid, results_dir)
     traj = evaluation.trajectories(spec.sim, controller, trajectories, seed)
     written.append(plots.save(plots.trajectories(traj, f"{spec.name} {pid.label}: {trajectories} test episodes"),
-                              out_dir / "trajectories.png"))
+                              out_dir / layout.TRAJECTORY_PLOT_FILE))
     for path in written:
         console.print(f"wrote {path}")
 
@@ -580,8 +469,7 @@ def tune_drdv(
 ):
     """Find the nominal gravity that DR/DV should use in its t_go equation (a log grid, then a
     finer one around the best, on a fixed set of episodes); save it so `evaluate` uses it."""
-    from gnc_meta.guidance import tuning
-    from gnc_meta.io import write_json
+    from gnc_meta import stages
 
     positive("--episodes", episodes)
     if not 0 < low < high:
@@ -596,9 +484,7 @@ def tune_drdv(
         console.print(f"  |g| = {g:.5f} m/s^2: score {entry['score']:.3f}  |r_f| {entry['position_mean_m']:.2f} m  "
                       f"|v_f| {100 * entry['velocity_mean_mps']:.1f} cm/s  success {100 * entry['success_rate']:.1f} %")
 
-    record = tuning.tune(spec, episodes, low, high, on_value=show)
-    path = tuning.tuning_path(results_dir, spec.name)
-    write_json(path, record)
+    record, path = stages.tune_drdv(spec, episodes, low, high, results_dir, on_value=show)
     console.print(f"best nominal |g| = {record['best_gravity_mps2']:.5f} m/s^2 -> {path}")
 
 

@@ -1,5 +1,5 @@
-"""Experiment 3's commands: `gnc-meta dtm import|default`, `gnc-meta altimeter-accuracy`
-and `gnc-meta run exp3 ...`. Imported at the end of gnc_meta.cli, whose app it extends."""
+"""Experiment 3's commands: `gnc-meta dtm import|default` and `gnc-meta altimeter-accuracy`
+(`gnc-meta run exp3 ...` comes from the registry, like every experiment's). Imported at the end of gnc_meta.cli, whose app it extends."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import typer
 from rich.table import Table as RichTable
 
 from gnc_meta import experiments
-from gnc_meta.cli import RESULTS_DIR, _register_run, app, check_seed, console, positive, user_errors
+from gnc_meta.cli import RESULTS_DIR, app, check_seed, console, positive, user_errors
 from gnc_meta.errors import UserError
 
 dtm_app = typer.Typer(help="Terrain maps (DTMs) for experiment 3's radar altimeters.", no_args_is_help=True)
@@ -129,6 +129,3 @@ def altimeter_accuracy(
     console.print(f"[dim]miss %: the fast model fell back to the middle plane; wrong %: |error| > "
                   f"{acc.WRONG_M:g} m. {wall:.1f} s[/]\nwrote {out}", highlight=False)
 
-
-for _name in ("exp3", "exp3-pointing", "exp3-pointing-south", "exp3-exact", "exp3-pointing-exact"):
-    _register_run(_name, {})

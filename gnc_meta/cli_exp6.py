@@ -1,4 +1,4 @@
-"""Experiment 6's commands: `gnc-meta shape import` and `gnc-meta run exp6 | exp6-radar`.
+"""Experiment 6's command: `gnc-meta shape import` (`run exp6` comes from the registry).
 Imported at the end of gnc_meta.cli, whose app it extends."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from gnc_meta.cli import _register_run, app, console, user_errors
+from gnc_meta.cli import app, console, user_errors
 
 shape_app = typer.Typer(help="Shape models for experiment 6 (LIDAR over an asteroid mesh).", no_args_is_help=True)
 app.add_typer(shape_app, name="shape")
@@ -42,6 +42,3 @@ def shape_import(
                   highlight=False)
     console.print(imported.surface_line(), markup=False, highlight=False)
 
-
-_register_run("exp6", {})
-_register_run("exp6-radar", {})

@@ -10,10 +10,10 @@ from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance import contract
 from gnc_meta.guidance.base import Controller
-from gnc_meta.guidance.catalog import PolicyId, parse_policy, sort_key
+from gnc_meta.guidance.catalog import PolicyId, policy_names
 from gnc_meta.guidance.drdv import DrdvController
 
-POLICY_FILE = "policy.pt"  # trained weights + observation scaler (written by training)
+POLICY_FILE = layout.POLICY_FILE
 
 
 class PolicyNotAvailable(UserError, LookupError):
@@ -34,22 +34,14 @@ def trained_seeds(results_dir: Path, experiment: str, policy: PolicyId) -> list[
 def available_policies(spec: ExperimentSpec, results_dir: Path) -> list[str]:
     """DR/DV where it is a baseline, plus every trained policy found on disk."""
     names = ["drdv"] if spec.drdv is not None else []
-    root = results_dir / spec.name
-    if root.is_dir():
-        for sub in root.iterdir():
-            if (sub / POLICY_FILE).exists():
-                try:
-                    names.append(parse_policy(sub.name).name)
-                except ValueError:
-                    continue
-    return sorted(set(names), key=sort_key)
+    return policy_names(names + layout.rows_with(results_dir, spec.name, POLICY_FILE))
 
 
 def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, seed: int = 0) -> Controller:
     if policy.kind == "drdv":
         if spec.drdv is None:
             raise PolicyNotAvailable(f"DR/DV is not a baseline of {spec.name} (the paper compares none there)")
-        from gnc_meta.guidance.tuning import tuned_config
+        from gnc_meta.tuning import tuned_config
 
         return DrdvController(tuned_config(spec, results_dir))
     if policy.kind == "external":  # its file lives wherever the user keeps it

@@ -45,7 +45,6 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from gnc_meta import experiments
-from gnc_meta.rendering import FrameDrawer, HumanWindow
 from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim, Observation, Rows, StepOutput
 from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures
@@ -223,8 +222,13 @@ class LanderEnv(gymnasium.Env):
         # What render() draws: positions so far [m] and the last thrust [N] (rendering only).
         self._path: list[np.ndarray] = []
         self._thrust: np.ndarray | None = None
-        self._drawer = FrameDrawer() if render_mode else None
-        self._window = HumanWindow(self.metadata["render_fps"]) if render_mode == "human" else None
+        if render_mode:  # matplotlib only when rendering: importing it costs about 0.6 s
+            from gnc_meta.rendering import FrameDrawer, HumanWindow
+
+            self._drawer = FrameDrawer()
+            self._window = HumanWindow(self.metadata["render_fps"]) if render_mode == "human" else None
+        else:
+            self._drawer = self._window = None
 
     def _obs(self) -> np.ndarray:
         return self.sim.observe().vector[0].to(torch.float32).numpy()

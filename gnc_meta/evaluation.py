@@ -27,15 +27,13 @@ import torch
 from gnc_meta import io
 from gnc_meta.errors import UserError
 from gnc_meta.guidance.base import Controller
+from gnc_meta.layout import EPISODES_FILE, MANIFEST_FILE, SUMMARY_FILE
 from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim
 from gnc_meta.sim.reward import TERM_NAMES
 from gnc_meta.sim.spec import LanderSpec
 from gnc_meta.sim.surfaces import height_above_surface
 
-EPISODES_FILE = "episodes.csv.gz"
-SUMMARY_FILE = "summary.json"
-MANIFEST_FILE = "manifest.json"
 # Where the observed surface reports it (a shape model): the terminal position's height above
 # the real surface on its vertical, beside |r_f| (touchdown is z < 0, the plane through the target).
 TOUCHDOWN_HEIGHT = "touchdown_height_m"
@@ -205,20 +203,14 @@ def save(result: Evaluation, out_dir: Path, config: dict) -> None:
     csv_text = result.episodes.to_csv(index=False, float_format="%.6g")
     episodes_gz = gzip.compress(csv_text.encode(), mtime=0)
     summary_text = io.json_text(result.summary).encode()
-    manifest = {
-        **config,
-        "code": io.code_version(),
-        "environment": io.environment(),
-        "timing": {
-            "wall_s": round(result.wall_s, 3),
-            "episodes_per_s": round(result.summary["episodes"] / result.wall_s, 1),
-            "env_steps": result.env_steps,
-            "env_steps_per_s": round(result.env_steps / result.wall_s, 1),
-            "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-        },
-        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "files": {EPISODES_FILE: io.sha256(episodes_gz), SUMMARY_FILE: io.sha256(summary_text)},
+    timing = {
+        "wall_s": round(result.wall_s, 3),
+        "episodes_per_s": round(result.summary["episodes"] / result.wall_s, 1),
+        "env_steps": result.env_steps,
+        "env_steps_per_s": round(result.env_steps / result.wall_s, 1),
+        "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
+    manifest = io.manifest("evaluate", config, timing, {EPISODES_FILE: episodes_gz, SUMMARY_FILE: summary_text})
     files = {EPISODES_FILE: episodes_gz, MANIFEST_FILE: io.json_text(manifest).encode(), SUMMARY_FILE: summary_text}
     with io.dir_lock(out_dir):
         io.write_set(out_dir, files, marker=SUMMARY_FILE)

@@ -15,6 +15,7 @@ import os
 import platform
 import subprocess
 import tempfile
+import time
 from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -217,6 +218,20 @@ def code_version() -> dict[str, Any]:
     except (OSError, subprocess.SubprocessError):
         info.update(commit=None, dirty=None)
     return info
+
+
+MANIFEST_STAGES = ("train", "evaluate", "tune-drdv", "table", "altimeter-accuracy")
+
+
+def manifest(stage: str, config: dict[str, Any], timing: dict[str, Any], files: dict[str, bytes]) -> dict[str, Any]:
+    """The one manifest format every stage writes beside its results: what ran (`stage`, its
+    configuration), on which code and machine, how long it took (`timing`, with wall_s), when
+    it finished, and the sha256 of each file it wrote (`files`: name -> bytes)."""
+    if stage not in MANIFEST_STAGES:
+        raise ValueError(f"unknown stage {stage!r}")
+    return {"stage": stage, **config, "code": code_version(), "environment": environment(), "timing": timing,
+            "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "files": {name: sha256(data) for name, data in files.items()}}
 
 
 def environment() -> dict[str, Any]:

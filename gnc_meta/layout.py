@@ -1,7 +1,13 @@
-"""Where a row's results live under the results directory, and which training seeds exist.
+"""Every path under the results directory, spelled once, and the one scanner of it.
 
+    RESULTS_DIR/<experiment>/table.csv, table.tex, table_manifest.json, table_seeds.csv
     RESULTS_DIR/<experiment>/<policy>/            training seed 0 (the table's row)
     RESULTS_DIR/<experiment>/<policy>/seed<N>/    training seed N >= 1, the same files
+    RESULTS_DIR/<experiment>/drdv/tuning.json     DR/DV's tuned nominal gravity (asteroid)
+
+A row's directory holds what its stages wrote: training (policy.pt, checkpoint.pt,
+learning_curve.csv, train_manifest.json), evaluation (episodes.csv.gz, summary.json,
+manifest.json) and plots (learning_curve.png, trajectories.png).
 
 Seed 0 keeps the top-level directory so that every result committed before seeds
 existed is seed 0 where it stands; the other seeds sit inside their row, so a
@@ -15,18 +21,61 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+# Training (gnc_meta.learning.train)
+POLICY_FILE = "policy.pt"  # trained weights + observation scaler + contract
+CHECKPOINT_FILE = "checkpoint.pt"  # the whole training state, for --resume
+CURVE_FILE = "learning_curve.csv"  # one row per PPO update
+TRAIN_MANIFEST_FILE = "train_manifest.json"
+# Evaluation (gnc_meta.evaluation)
+EPISODES_FILE = "episodes.csv.gz"  # one row per test episode
+SUMMARY_FILE = "summary.json"  # what the tables read; written last, it marks a row as evaluated
+MANIFEST_FILE = "manifest.json"  # the evaluation's configuration, code version and timings
+# Plots (gnc-meta plot)
+CURVE_PLOT_FILE = "learning_curve.png"
+TRAJECTORY_PLOT_FILE = "trajectories.png"
+# DR/DV tuning (gnc-meta tune-drdv)
+TUNING_FILE = "tuning.json"
+# Tables (gnc-meta table)
+TABLE_CSV_FILE = "table.csv"
+TABLE_TEX_FILE = "table.tex"
+SEED_TABLE_FILE = "table_seeds.csv"
+TABLE_MANIFEST_FILE = "table_manifest.json"  # which summaries the tables came from
+
 SEED_PREFIX = "seed"
 _SEED_DIR = re.compile(rf"{SEED_PREFIX}([1-9][0-9]*)")
 
 
+def experiment_dir(results_dir: Path, experiment: str) -> Path:
+    return results_dir / experiment
+
+
 def row_dir(results_dir: Path, experiment: str, policy: str) -> Path:
-    return results_dir / experiment / policy
+    return experiment_dir(results_dir, experiment) / policy
 
 
 def seed_dir(results_dir: Path, experiment: str, policy: str, seed: int = 0) -> Path:
     """The directory of one training seed of a row."""
     row = row_dir(results_dir, experiment, policy)
     return row if seed == 0 else row / f"{SEED_PREFIX}{seed}"
+
+
+def table_path(results_dir: Path, experiment: str, filename: str) -> Path:
+    """One of the experiment's table files (TABLE_CSV_FILE, TABLE_TEX_FILE, SEED_TABLE_FILE)."""
+    return experiment_dir(results_dir, experiment) / filename
+
+
+def tuning_path(results_dir: Path, experiment: str) -> Path:
+    return row_dir(results_dir, experiment, "drdv") / TUNING_FILE
+
+
+def rows_with(results_dir: Path, experiment: str, filename: str) -> list[str]:
+    """Names of the row directories of `experiment` whose seed 0 holds `filename`
+    (policy.pt: trained rows; summary.json: evaluated rows), unsorted and unparsed:
+    callers keep the names that are policies (gnc_meta.guidance.catalog)."""
+    root = experiment_dir(results_dir, experiment)
+    if not root.is_dir():
+        return []
+    return [sub.name for sub in root.iterdir() if (sub / filename).exists()]
 
 
 def seeds_with(results_dir: Path, experiment: str, policy: str, filename: str) -> list[int]:

@@ -10,7 +10,7 @@ import pandas as pd
 from gnc_meta import evaluation, io, layout
 from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
-from gnc_meta.guidance.catalog import UnknownPolicy, parse_policy, sort_key
+from gnc_meta.guidance.catalog import parse_policy, policy_names, sort_key
 
 STATS = ("mean", "sigma", "max")
 VELOCITY_SCALE = {"m/s": 1.0, "cm/s": 100.0}
@@ -32,16 +32,7 @@ class Table:
 
 def evaluated_policies(results_dir: Path, experiment: str) -> list[str]:
     """Names of the policies with a saved evaluation of `experiment`."""
-    root = results_dir / experiment
-    found = []
-    if root.is_dir():
-        for sub in root.iterdir():
-            if (sub / evaluation.SUMMARY_FILE).exists():
-                try:
-                    found.append(parse_policy(sub.name).name)
-                except UnknownPolicy:
-                    continue
-    return sorted(found, key=sort_key)
+    return policy_names(layout.rows_with(results_dir, experiment, layout.SUMMARY_FILE))
 
 
 def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
@@ -58,7 +49,7 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
             ("velocity", "velocity_mps", VELOCITY_SCALE[unit], f"{spec.name}: Norm of Terminal Velocity ({unit})")):
         rows = []
         for name in names:
-            summary = evaluation.load_summary(results_dir / spec.name / name)
+            summary = evaluation.load_summary(layout.row_dir(results_dir, spec.name, name))
             label = (paper.labels.get(name) if paper else None) or parse_policy(name).label
             row = {"policy": name, "label": label,
                    "episodes": summary["episodes"] if summary else None}
@@ -98,7 +89,7 @@ def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
     rows = []
     for name in evaluated_policies(results_dir, spec.name):
         pid = parse_policy(name)
-        seeds = layout.seeds_with(results_dir, spec.name, name, evaluation.SUMMARY_FILE)
+        seeds = layout.seeds_with(results_dir, spec.name, name, layout.SUMMARY_FILE)
         if not pid.learned or len(seeds) < 2:
             continue
         summaries = [evaluation.load_summary(layout.seed_dir(results_dir, spec.name, name, s)) for s in seeds]
@@ -114,7 +105,7 @@ def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
 
 
 def write_seed_spread(spec: ExperimentSpec, spread: pd.DataFrame, results_dir: Path) -> Path:
-    path = results_dir / spec.name / "table_seeds.csv"
+    path = layout.table_path(results_dir, spec.name, layout.SEED_TABLE_FILE)
     io.atomic_write(path, lambda p: spread.reset_index().to_csv(p, index=False, float_format="%.6g"))
     return path
 
@@ -194,14 +185,5 @@ def to_csv_frame(tables: list[Table]) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-def write_latex(spec: ExperimentSpec, tables: list[Table], results_dir: Path) -> Path:
-    path = results_dir / spec.name / "table.tex"
-    io.write_text(path, to_latex(spec, tables))
-    return path
-
-
-def write_csv(tables: list[Table], spec: ExperimentSpec, results_dir: Path) -> Path:
-    path = results_dir / spec.name / "table.csv"
-    frame = to_csv_frame(tables)
-    io.atomic_write(path, lambda p: frame.to_csv(p, index=False, float_format="%.6g"))
-    return path
+def to_csv_text(tables: list[Table]) -> str:
+    return to_csv_frame(tables).to_csv(index=False, float_format="%.6g")

@@ -18,11 +18,10 @@ from typing import Callable
 
 import numpy as np
 
-from gnc_meta import evaluation, io
+from gnc_meta import evaluation, io, layout
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.drdv import DrdvConfig, DrdvController
 
-TUNING_FILE = "tuning.json"
 TUNING_SEED = 20_191_293  # not the test seed (0)
 
 
@@ -68,13 +67,9 @@ def tune(spec: ExperimentSpec, episodes: int = 1000, low: float = 1e-4, high: fl
             "trials": sorted(trials, key=lambda t: t["gravity_mps2"]), "code": io.code_version()}
 
 
-def tuning_path(results_dir: Path, experiment: str) -> Path:
-    return results_dir / experiment / "drdv" / TUNING_FILE
-
-
 def tuned_config(spec: ExperimentSpec, results_dir: Path) -> DrdvConfig:
     """The experiment's DR/DV config with the saved tuned gravity, if there is one."""
-    path = tuning_path(results_dir, spec.name)
+    path = layout.tuning_path(results_dir, spec.name)
     if spec.drdv is None or not path.exists():
         return spec.drdv
     fix = f"delete it and tune again: gnc-meta tune-drdv {spec.name}"

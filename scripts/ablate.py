@@ -16,10 +16,8 @@ from pathlib import Path
 
 import torch
 
-from gnc_meta import evaluation, experiments
+from gnc_meta import experiments, layout, stages
 from gnc_meta.guidance.catalog import parse_policy
-from gnc_meta.guidance.networks import load_policy
-from gnc_meta.learning.train import config_for, train
 
 
 def parse_value(text: str):
@@ -46,12 +44,10 @@ def main() -> None:
     overrides = {key: parse_value(value) for key, value in overrides.items()}
     spec = dataclasses.replace(experiments.get(args.experiment), name=args.name)
     pid = parse_policy(args.policy)
-    cfg = config_for(pid, None, spec, **overrides)
-    resume = (args.results_dir / args.name / pid.name / "checkpoint.pt").exists()
-    result = train(spec, pid, cfg, seed=args.seed, results_dir=args.results_dir, resume=resume)
-    ev = evaluation.evaluate(spec.sim, load_policy(result.out_dir / "policy.pt"), 10_000, 0)
-    evaluation.save(ev, result.out_dir, {"experiment": args.experiment, "variant": overrides,
-                                         "policy": pid.name, "episodes": 10_000, "seed": 0})
+    resume = (layout.seed_dir(args.results_dir, args.name, pid.name, args.seed) / layout.CHECKPOINT_FILE).exists()
+    stages.train_row(spec, pid, args.seed, args.results_dir, resume=resume, **overrides)
+    ev = stages.evaluate_row(spec, pid, 10_000, 0, args.results_dir, train_seed=args.seed,
+                             extra={"base_experiment": args.experiment, "overrides": overrides})
     print(ev.summary["position_m"], ev.summary["velocity_mps"], ev.summary["success_rate"])
 
 

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from gnc_meta import tables
-from gnc_meta.evaluation import EPISODES_FILE
+from gnc_meta import layout, tables
+from gnc_meta.layout import EPISODES_FILE
 from gnc_meta.guidance.catalog import parse_policy
 
 
@@ -54,7 +54,7 @@ def main() -> None:
     if len(bins) < 2 or not all(math.isfinite(b) for b in bins) or any(a >= b for a, b in zip(bins, bins[1:])):
         fail(f"--bins must be at least two finite, strictly increasing edges, got {' '.join(f'{b:g}' for b in bins)}")
     policies = tables.evaluated_policies(args.results_dir, args.experiment)
-    files = [args.results_dir / args.experiment / name / EPISODES_FILE for name in policies]
+    files = [layout.row_dir(args.results_dir, args.experiment, name) / EPISODES_FILE for name in policies]
     if not files:
         fail(f"no evaluated policies under {args.results_dir / args.experiment}; "
              f"run gnc-meta evaluate {args.experiment} first")

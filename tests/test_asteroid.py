@@ -15,7 +15,8 @@ from gnc_meta import io
 from gnc_meta.evaluation import run_episodes, summarize
 from gnc_meta.experiments import ASTEROID, EXP5, REGISTRY
 from gnc_meta.guidance.drdv import DrdvController
-from gnc_meta.guidance.tuning import tune, tuned_config, tuning_path, with_gravity
+from gnc_meta.layout import tuning_path
+from gnc_meta.tuning import tune, tuned_config, with_gravity
 from gnc_meta.sim import physics
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.spec import SphericalInitialConditions

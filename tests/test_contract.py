@@ -15,7 +15,7 @@ from gnc_meta.errors import UserError
 from gnc_meta.guidance import contract as policy_contract
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.guidance.contract import PolicyContract, observation_record
-from gnc_meta.guidance.loading import load_controller, policy_path
+from gnc_meta.controllers import load_controller, policy_path
 from gnc_meta.guidance.networks import ObsScaler, PolicyNet, save_policy
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures

@@ -25,8 +25,9 @@ import pytest
 import torch
 
 from cli_helpers import assert_ok, assert_user_error, invoke
-from gnc_meta import evaluation, experiments, io
-from gnc_meta.cli import SIM_OPTIONS, run_app
+from gnc_meta import evaluation, experiments, io, layout
+from gnc_meta.cli import run_app
+from gnc_meta.experiments.variants import SIM_OPTIONS
 from gnc_meta.envs import register_envs
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.networks import ObsScaler, PolicyNet, save_policy
@@ -259,10 +260,32 @@ def test_run_physics_options_are_range_checked(tmp_path, command, key):
 
 @pytest.mark.parametrize("key", list(SIM_OPTIONS))
 def test_variants_are_range_checked(tmp_path, key):
+    spec = next(s for s in experiments.REGISTRY.values() if key in s.options and s.drdv is not None)
     for value in BAD_VALUES[key]:
-        name = f"{DRDV_SPEC.name}@{key}={value}"
+        name = f"{spec.name}@{key}={value}"
         assert_user_error(invoke("evaluate", name, "-p", "drdv", "-n", 5, "--results-dir", tmp_path), key)
-    assert_user_error(invoke("evaluate", f"{DRDV_SPEC.name}@{key}=abc", "--results-dir", tmp_path), "number")
+    assert_user_error(invoke("evaluate", f"{spec.name}@{key}=abc", "--results-dir", tmp_path), "number")
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_variant_needs_an_option_of_its_experiment(tmp_path):
+    without = next(s for s in experiments.REGISTRY.values() if not s.options and s.drdv is not None)
+    key = next(iter(SIM_OPTIONS))
+    assert_user_error(invoke("evaluate", f"{without.name}@{key}=2", "-p", "drdv", "-n", 5, "--results-dir", tmp_path),
+                      "bad variant", without.name)
+
+
+@pytest.mark.parametrize("key", list(SIM_OPTIONS))
+def test_variant_names_round_trip(key):
+    """The name `run --OPTION V` gives its results is accepted back, as the same physics."""
+    from gnc_meta.experiments.variants import variant
+
+    spec = next(s for s in experiments.REGISTRY.values() if key in s.options)
+    value = 3.0 if key != "failure_prob" else 0.25  # none is an experiment's own value
+    changed = variant(spec, **{key: value})
+    assert changed.name == f"{spec.name}@{key}={value:g}"
+    back = experiments.get_variant(changed.name)
+    assert back.sim == changed.sim and back.training_sim == changed.training_sim and back.sim != spec.sim
 
 
 @pytest.mark.parametrize("seed", [-1, 2**63, 2**64, 10**30])
@@ -311,7 +334,7 @@ def test_disk_full_during_evaluate(tmp_path, monkeypatch):
     monkeypatch.setattr(Path, "write_bytes", full)
     message = assert_user_error(invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 5, "--results-dir", tmp_path),
                                 "No space left on device")
-    assert evaluation.EPISODES_FILE in message or evaluation.SUMMARY_FILE in message
+    assert layout.EPISODES_FILE in message or layout.SUMMARY_FILE in message
     assert not (tmp_path / DRDV_SPEC.name / "drdv" / "summary.json").exists()
     assert no_temporaries(tmp_path)
 
@@ -375,8 +398,8 @@ def test_a_kill_between_files_never_leaves_a_mixed_set(tmp_path, evaluated, monk
     results = tmp_path / "r"
     shutil.copytree(evaluated, results)
     out = results / DRDV_SPEC.name / "drdv"
-    manifest = json.loads((out / evaluation.MANIFEST_FILE).read_text())
-    for name in (evaluation.EPISODES_FILE, evaluation.SUMMARY_FILE):
+    manifest = json.loads((out / layout.MANIFEST_FILE).read_text())
+    for name in (layout.EPISODES_FILE, layout.SUMMARY_FILE):
         assert manifest["files"][name] == io.sha256((out / name).read_bytes())
 
     real_rename, renamed = io._rename, []
@@ -390,17 +413,17 @@ def test_a_kill_between_files_never_leaves_a_mixed_set(tmp_path, evaluated, monk
     monkeypatch.setattr(io, "_rename", killed_after_first)
     invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 20, "--seed", 7, "--results-dir", results)
     monkeypatch.setattr(io, "_rename", real_rename)
-    assert renamed == [evaluation.EPISODES_FILE]
-    assert not (out / evaluation.SUMMARY_FILE).exists()
+    assert renamed == [layout.EPISODES_FILE]
+    assert not (out / layout.SUMMARY_FILE).exists()
     assert_user_error(invoke("table", DRDV_SPEC.name, "--results-dir", results), "nothing evaluated")
 
     (out / ".summary.json.left-by-a-kill.tmp").write_text("{")  # what kill -9 leaves
     assert_ok(invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 20, "--seed", 7, "--results-dir", results))
     assert no_temporaries(results)
-    manifest = json.loads((out / evaluation.MANIFEST_FILE).read_text())
+    manifest = json.loads((out / layout.MANIFEST_FILE).read_text())
     assert manifest["seed"] == 7
-    assert manifest["files"][evaluation.SUMMARY_FILE] == io.sha256((out / evaluation.SUMMARY_FILE).read_bytes())
-    assert manifest["files"][evaluation.EPISODES_FILE] == io.sha256((out / evaluation.EPISODES_FILE).read_bytes())
+    assert manifest["files"][layout.SUMMARY_FILE] == io.sha256((out / layout.SUMMARY_FILE).read_bytes())
+    assert manifest["files"][layout.EPISODES_FILE] == io.sha256((out / layout.EPISODES_FILE).read_bytes())
 
 
 def test_concurrent_writers_are_refused(tmp_path, evaluated):
@@ -409,7 +432,7 @@ def test_concurrent_writers_are_refused(tmp_path, evaluated):
     results = tmp_path / "r"
     shutil.copytree(evaluated, results)
     out = results / DRDV_SPEC.name / "drdv"
-    before = (out / evaluation.SUMMARY_FILE).read_bytes()
+    before = (out / layout.SUMMARY_FILE).read_bytes()
     with io.dir_lock(out):  # another command is writing here
         assert_user_error(invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 20, "--seed", 3,
                                  "--results-dir", results), "in use")
@@ -418,7 +441,7 @@ def test_concurrent_writers_are_refused(tmp_path, evaluated):
         with io.dir_lock(mlp_dir):
             assert_user_error(invoke("train", SPEC.name, "--policy", "mlp", "--episodes", 30,
                                      "--results-dir", results), "in use")
-    assert (out / evaluation.SUMMARY_FILE).read_bytes() == before
+    assert (out / layout.SUMMARY_FILE).read_bytes() == before
     # Released when its holder ends, even by kill -9: no stale lock.
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
                                "from gnc_meta import io; l = io.dir_lock(Path(sys.argv[1])); l.__enter__(); "
@@ -499,10 +522,20 @@ def test_breakdown_bad_bins_and_truncated_file(tmp_path, evaluated, capsys, monk
     for bins in ((3, 1), (1,), (0, "nan", 1), (1, 1)):
         code, _, err = breakdown(capsys, monkeypatch, DRDV_SPEC.name, "mass0_kg", "--bins", *bins, "--results-dir", results)
         assert code == 2 and "--bins" in err and len(err.strip().splitlines()) == 1, err
-    path = results / DRDV_SPEC.name / "drdv" / evaluation.EPISODES_FILE
+    path = results / DRDV_SPEC.name / "drdv" / layout.EPISODES_FILE
     path.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
     code, _, err = breakdown(capsys, monkeypatch, DRDV_SPEC.name, "mass0_kg", "--bins", 0, 1e4, "--results-dir", results)
     assert code == 2 and str(path) in err and len(err.strip().splitlines()) == 1, err
     path.write_bytes(gzip.compress(b"episode,outcome\n0,landed\n"))
     code, _, err = breakdown(capsys, monkeypatch, DRDV_SPEC.name, "mass0_kg", "--bins", 0, 1e4, "--results-dir", results)
     assert code == 2 and "lacks" in err, err
+
+
+def test_run_has_one_subcommand_per_experiment_with_its_options():
+    from gnc_meta.experiments.variants import SIM_OPTIONS
+
+    commands = {c.name: c for c in run_app.registered_commands}
+    assert set(commands) == set(experiments.REGISTRY)
+    for name, spec in experiments.REGISTRY.items():
+        physics = {k for k in commands[name].callback.__signature__.parameters if k in SIM_OPTIONS}
+        assert physics == set(spec.options), name

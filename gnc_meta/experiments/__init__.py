@@ -28,4 +28,11 @@ def get(name: str) -> ExperimentSpec:
             f"unknown experiment {name!r}; valid experiments: {', '.join(REGISTRY)}") from None
 
 
-__all__ = ["REGISTRY", "ExperimentSpec", "PaperTables", "Stat", "UnknownExperiment", "get"]
+def get_variant(name: str) -> ExperimentSpec:
+    """`get`, also accepting variants NAME@key=value,... (experiments/variants.py)."""
+    from gnc_meta.experiments import variants
+
+    return variants.parse(name, get)
+
+
+__all__ = ["REGISTRY", "ExperimentSpec", "PaperTables", "Stat", "UnknownExperiment", "get", "get_variant"]

@@ -53,6 +53,7 @@ class ExperimentSpec:
     train_sim: LanderSpec | None = None  # None: train on `sim`
     train_episodes: int = 30_000  # paper's budget (REFERENCE)
     drdv: DrdvConfig | None = None  # None: DR/DV is not a baseline here
+    options: tuple[str, ...] = ()  # physics options a variant may change (experiments/variants.py)
 
     @property
     def training_sim(self) -> LanderSpec:

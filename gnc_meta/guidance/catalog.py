@@ -70,6 +70,17 @@ def external_policy(name: str) -> PolicyId:
     return PolicyId("external", tag=tag)
 
 
+def policy_names(names) -> list[str]:
+    """The names among `names` (directory names, say) that are policies, in table order."""
+    found = set()
+    for name in names:
+        try:
+            found.add(parse_policy(name).name)
+        except UnknownPolicy:
+            continue
+    return sorted(found, key=sort_key)
+
+
 def sort_key(name: str) -> tuple[int, int, str]:
     """Table order: DR/DV, RL, meta-RL by unroll length, then external agents by name."""
     pid = parse_policy(name)

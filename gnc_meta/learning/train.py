@@ -28,16 +28,13 @@ from gnc_meta import io, layout
 from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import PolicyId
-from gnc_meta.guidance.loading import POLICY_FILE
 from gnc_meta.guidance.contract import PolicyContract, observation_record
 from gnc_meta.guidance.networks import save_policy
+from gnc_meta.layout import CHECKPOINT_FILE, CURVE_FILE, POLICY_FILE, TRAIN_MANIFEST_FILE
 from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.spec import upgrade_spec_json
 
-CHECKPOINT_FILE = "checkpoint.pt"
-CURVE_FILE = "learning_curve.csv"
-TRAIN_MANIFEST_FILE = "train_manifest.json"
 CURVE_COLUMNS = ("update", "episodes", "r_mean", "r_sigma", "r_max", "v_mean", "v_sigma", "v_max")  # in every curve
 CHECKPOINT_INTERVAL_S = 60.0  # at most this long between checkpoints: what a kill can lose
 
@@ -254,11 +251,12 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
                 extra={"experiment": spec.name, "seed": seed, "updates": update},
                 contract=PolicyContract(policy.name, spec.name, observation_record(spec.training_sim), identity))
     frame = pd.DataFrame(curve)
-    io.write_json(out_dir / TRAIN_MANIFEST_FILE, {
-        **identity, "updates": update, "episodes": update * cfg.episodes_per_update,
-        "env_steps": int(frame["env_steps"].sum()) if len(frame) else 0,
-        "wall_s": round(wall, 1), "code": code, "environment": io.environment(),
-        "threads": torch.get_num_threads(),
-        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    })
+    env_steps = int(frame["env_steps"].sum()) if len(frame) else 0
+    manifest = io.manifest(
+        "train", {**identity, "updates": update, "episodes": update * cfg.episodes_per_update,
+                  "env_steps": env_steps, "threads": torch.get_num_threads()},
+        {"wall_s": round(wall, 1), "env_steps_per_s": round(env_steps / max(wall, 1e-9), 1)},
+        {name: (out_dir / name).read_bytes() for name in (POLICY_FILE, CURVE_FILE)})
+    manifest["code"] = code  # the code that trained (a resumed training: that of its last part)
+    io.write_json(out_dir / TRAIN_MANIFEST_FILE, manifest)
     return TrainResult(out_dir, update, update * cfg.episodes_per_update, wall, False, frame)

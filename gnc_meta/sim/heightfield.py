@@ -25,7 +25,6 @@ import functools
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, read_terrain
