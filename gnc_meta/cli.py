@@ -458,6 +458,22 @@ def plot(
         console.print(f"wrote {path}")
 
 
+@app.command()
+@user_errors
+def report(
+    experiment: Optional[List[str]] = typer.Argument(
+        None, help="Experiments to include (default: every experiment with something evaluated)."),
+    results_dir: Path = RESULTS_DIR,
+):
+    """Write RESULTS_DIR/report/index.html and index.md: every experiment's tables with ours beside
+    the paper's (ours marked where worse), seed spreads, training times and machines, links to
+    every manifest, and the figures of `gnc-meta plot`. Static files: open index.html in a browser."""
+    from gnc_meta import report as report_module
+
+    specs = [get_experiment(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
+    console.print(f"wrote {report_module.write(specs, results_dir)}")
+
+
 @app.command("tune-drdv")
 @user_errors
 def tune_drdv(

@@ -220,7 +220,7 @@ def code_version() -> dict[str, Any]:
     return info
 
 
-MANIFEST_STAGES = ("train", "evaluate", "tune-drdv", "table", "altimeter-accuracy")
+MANIFEST_STAGES = ("train", "evaluate", "tune-drdv", "table", "altimeter-accuracy", "report")
 
 
 def manifest(stage: str, config: dict[str, Any], timing: dict[str, Any], files: dict[str, bytes]) -> dict[str, Any]:

@@ -4,6 +4,7 @@
     RESULTS_DIR/<experiment>/<policy>/            training seed 0 (the table's row)
     RESULTS_DIR/<experiment>/<policy>/seed<N>/    training seed N >= 1, the same files
     RESULTS_DIR/<experiment>/drdv/tuning.json     DR/DV's tuned nominal gravity (asteroid)
+    RESULTS_DIR/report/index.html, index.md       the report of every experiment (gnc-meta report)
 
 A row's directory holds what its stages wrote: training (policy.pt, checkpoint.pt,
 learning_curve.csv, train_manifest.json), evaluation (episodes.csv.gz, summary.json,
@@ -40,6 +41,10 @@ TABLE_CSV_FILE = "table.csv"
 TABLE_TEX_FILE = "table.tex"
 SEED_TABLE_FILE = "table_seeds.csv"
 TABLE_MANIFEST_FILE = "table_manifest.json"  # which summaries the tables came from
+# The report (gnc-meta report): RESULTS_DIR/report/
+REPORT_DIR = "report"
+REPORT_HTML_FILE = "index.html"
+REPORT_MARKDOWN_FILE = "index.md"
 
 SEED_PREFIX = "seed"
 _SEED_DIR = re.compile(rf"{SEED_PREFIX}([1-9][0-9]*)")
@@ -62,6 +67,10 @@ def seed_dir(results_dir: Path, experiment: str, policy: str, seed: int = 0) -> 
 def table_path(results_dir: Path, experiment: str, filename: str) -> Path:
     """One of the experiment's table files (TABLE_CSV_FILE, TABLE_TEX_FILE, SEED_TABLE_FILE)."""
     return experiment_dir(results_dir, experiment) / filename
+
+
+def report_dir(results_dir: Path) -> Path:
+    return results_dir / REPORT_DIR
 
 
 def tuning_path(results_dir: Path, experiment: str) -> Path:

@@ -16,7 +16,7 @@ LAYERS = [
     ("experiments", ("gnc_meta.experiments",)),
     ("uses", ("gnc_meta.evaluation", "gnc_meta.learning", "gnc_meta.controllers", "gnc_meta.tuning",
               "gnc_meta.tables", "gnc_meta.plots", "gnc_meta.envs", "gnc_meta.terrain", "gnc_meta.shapes",
-              "gnc_meta.altimeter_accuracy", "gnc_meta.rendering")),
+              "gnc_meta.altimeter_accuracy", "gnc_meta.rendering", "gnc_meta.report")),
     ("stages", ("gnc_meta.stages",)),
     ("command line", ("gnc_meta.cli", "gnc_meta.cli_exp3", "gnc_meta.cli_exp6")),
 ]

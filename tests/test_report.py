@@ -1,0 +1,71 @@
+"""gnc-meta report: well-formed static HTML and its Markdown twin, from real evaluations."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from cli_helpers import assert_ok, assert_user_error, invoke
+from gnc_meta import experiments, layout
+
+# An experiment whose paper table has a DR/DV row, so that ours can be marked against it.
+SPEC = next(s for s in experiments.REGISTRY.values()
+            if s.drdv is not None and s.paper is not None and "drdv" in s.paper.position_m)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    results = tmp_path_factory.mktemp("results")
+    assert_ok(invoke("evaluate", SPEC.name, "-p", "drdv", "-n", 40, "--threads", 1, "--results-dir", results))
+    assert_ok(invoke("report", "--results-dir", results))
+    return results
+
+
+def parse(path):
+    return ET.fromstring(path.read_text().replace("<!DOCTYPE html>", "", 1))
+
+
+def test_report_is_well_formed_and_holds_the_tables(report):
+    out = layout.report_dir(report)
+    root = parse(out / layout.REPORT_HTML_FILE)
+    assert root.tag == "html"
+    assert [h.text for h in root.iter("h2")] == [SPEC.name]  # only what was evaluated
+    captions = [h.text for h in root.iter("h3")]
+    assert SPEC.paper.position_caption in captions and SPEC.paper.velocity_caption in captions
+    summary = json.loads((layout.row_dir(report, SPEC.name, "drdv") / layout.SUMMARY_FILE).read_text())
+    first_row = next(tr for tr in root.iter("tr") if tr.find("td") is not None)
+    cells = [td.text for td in first_row.findall("td")]
+    assert cells[0] == "DR/DV" and cells[1] == f"{summary['position_m']['mean']:.1f}"
+    paper = SPEC.paper.position_m["drdv"]
+    assert cells[4] == f"{paper.mean:.1f}" and cells[-1] == "40"
+    marked = [td for td in first_row.findall("td") if td.get("class") == "worse"]
+    worse = [s for s in ("mean", "sigma", "max") if round(summary["position_m"][s], 1) > getattr(paper, s)]
+    assert len(marked) == len(worse)
+    links = [a.get("href") for a in root.iter("a")]
+    assert f"../{SPEC.name}/drdv/{layout.MANIFEST_FILE}" in links
+    assert (out / layout.REPORT_MARKDOWN_FILE).read_text().startswith("# gnc-meta")
+    manifest = json.loads((out / layout.MANIFEST_FILE).read_text())
+    assert manifest["stage"] == "report" and manifest["experiments"] == [SPEC.name]
+
+
+def test_report_of_nothing_is_refused(tmp_path):
+    assert_user_error(invoke("report", "--results-dir", tmp_path), "nothing evaluated")
+    assert not layout.report_dir(tmp_path).exists()
+
+
+BROWSER = next((shutil.which(b) for b in ("chromium", "chromium-browser", "google-chrome") if shutil.which(b)), None)
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(BROWSER is None, reason="no headless Chromium (apt-get install chromium)")
+def test_report_renders_in_a_headless_browser(report, tmp_path):
+    shot = tmp_path / "report.png"
+    page = (layout.report_dir(report) / layout.REPORT_HTML_FILE).resolve().as_uri()
+    subprocess.run([BROWSER, "--headless", "--no-sandbox", "--disable-gpu", f"--screenshot={shot}",
+                    "--window-size=1200,900", page], check=True, capture_output=True, timeout=120)
+    data = shot.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000  # a page was drawn, not a blank error
