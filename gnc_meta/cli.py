@@ -76,7 +76,9 @@ def check_seed(value: int, name: str = "--seed") -> int:
 def list_experiments():
     """List the experiments: name, description, policies and the paper tables each reproduces."""
     table = RichTable(title="gnc-meta experiments")
-    for col in ("name", "description", "policies", "reproduces"):
+    # Names are what users type: never wrapped or cut, however narrow the terminal.
+    table.add_column("name", no_wrap=True, min_width=max(map(len, experiments.REGISTRY)))
+    for col in ("description", "policies", "reproduces"):
         table.add_column(col)
     for spec in experiments.REGISTRY.values():
         table.add_row(spec.name, spec.description, ", ".join(spec.policies), spec.reproduces)

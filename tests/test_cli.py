@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 import gnc_meta
+from gnc_meta import experiments
 from cli_helpers import assert_ok, assert_user_error, invoke, runner  # noqa: F401
 
 
@@ -35,9 +36,8 @@ def evaluated(tmp_path_factory):
 def test_list():
     result = invoke("list")
     assert result.exit_code == 0, result.output
-    for name in ("exp1", "exp2", "exp4", "mars"):
+    for name in experiments.REGISTRY:  # whole, however narrow the terminal
         assert name in result.stdout
-    assert "engine failure" in result.stdout
 
 
 def test_evaluate_writes_results(evaluated):

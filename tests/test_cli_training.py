@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from cli_helpers import assert_ok, assert_user_error, invoke, runner  # noqa: F401
+from gnc_meta import experiments
 from gnc_meta.experiments import MARS
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.learning import train as train_mod
@@ -82,7 +83,7 @@ def test_train_gru_then_plot(tmp_path):
     (("train", "mars", "--steps", 0), ("--steps", "positive")),
     (("train", "mars", "--steps", -3), ("--steps", "-3")),
     (("run", "exp1", "--steps", 0), ("--steps",)),
-    (("train", "exp99", "--policy", "mlp"), ("exp99", "mars", "exp1", "exp5", "asteroid")),
+    (("train", "exp99", "--policy", "mlp"), ("exp99", *experiments.REGISTRY)),
     (("train", "mars", "--policy", "gru"), ("--steps",)),
     (("train", "mars", "--policy", "mlp", "--steps", 5), ("--steps", "GRU")),
     (("train", "mars"), ("choose a policy",)),
