@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from gnc_meta.sim import plane_stack
 from gnc_meta.sim.heightfield import HeightField, HeightFieldSurface
 from gnc_meta.sim.sensors import RADAR_FOUR, AltimeterSpec, PointingLaw, altimeter_readings
 from gnc_meta.sim.terrain import TerrainMap
@@ -170,3 +171,23 @@ def test_altimeter_readings_over_a_height_field():
 def test_spec_refuses_an_unknown_model():
     with pytest.raises(ValueError, match="fast"):
         replace(HeightField("a", "b"), model="slow")
+
+
+@pytest.mark.skipif(not plane_stack.available(), reason="numba is not installed")
+def test_compiled_plane_stack_picks_the_same_plane_as_the_torch_path():
+    """The numba kernel and the (rays, planes) tensor path agree range for range on rough
+    terrain (random hills, so ties and nearby planes occur), including the map's edges."""
+    X, Y = grid()
+    rng = np.random.default_rng(3)
+    hills = sum(rng.uniform(20, 80) * np.exp(-((X - cx) ** 2 + (Y - cy) ** 2) / (2 * rng.uniform(40, 150) ** 2))
+                for cx, cy in rng.uniform(0, 1000, (12, 2)))
+    fast = surface(np.round(hills + rng.normal(0, 2, X.shape), 1), model="fast")
+    origins, d = random_rays(3000, 4, seed=5, low=(-100.0, -100.0, 150.0), high=(1100.0, 1100.0, 900.0))
+    results = []
+    for use_kernel in (True, False):
+        fast.use_kernel = use_kernel
+        results.append(fast.ray_cast(origins, d))
+    (r_kernel, hit_kernel), (r_torch, hit_torch) = results
+    assert torch.equal(hit_kernel, hit_torch)
+    assert torch.equal(r_kernel, r_torch)
+    assert hit_kernel.any() and (r_kernel[hit_kernel] > 0).any()

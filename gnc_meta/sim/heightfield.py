@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import torch
 
+from gnc_meta.sim import plane_stack
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, read_terrain
 
 CHUNK_ELEMENTS = 1 << 18  # ray x plane (or ray x sample) elements per chunk (~1 MB arrays)
@@ -73,6 +74,7 @@ class HeightFieldSurface:
         self.planes = int(round((math.ceil(self.z_max / step) * step - self.plane_lo) / step)) + 1
         self.plane_mid = self.plane_lo + step * (self.planes - 1) / 2
         self._flat = {}  # (device, dtype) -> flat elevations
+        self.use_kernel = plane_stack.available()  # False: the torch path (tests compare the two)
 
     def elevations(self, device, dtype=torch.float64) -> torch.Tensor:
         """The elevations as a flat (ny * nx,) tensor [m], row-major (post [i, j] at i * nx + j)."""
@@ -120,9 +122,20 @@ class HeightFieldSurface:
         # float32 post coordinates and int32 indices: 4x faster than float64, and a
         # rounding difference would need a meeting point within 1e-4 posts of a post boundary.
         flat = self.elevations(o.device, torch.float32)
-        j = torch.arange(p, dtype=torch.float32, device=o.device)
-        heights = self.plane_lo + step * j  # (P,)
         coords = [c.to(torch.float32) for c in (ax, bx, ay, by)]
+        if self.use_kernel and o.device.type == "cpu":  # streamed, about 5x faster (sim/plane_stack.py)
+            best = plane_stack.best_planes(*(c[rows] for c in coords), flat, self.nx, p, self.plane_lo, step)
+            t_best[rows] = t0[rows] + dt[rows] * best.to(o.dtype)
+        else:
+            self._best_planes_torch(coords, rows, flat, t0, dt, t_best)
+        ranges = t_best.clamp(0.0, self.spec.max_range_m)
+        return torch.where(hit, ranges, torch.full_like(ranges, math.inf)), hit, inside
+
+    def _best_planes_torch(self, coords, rows, flat, t0, dt, t_best):
+        """The plane-stack choice as (rays, planes) tensors, in chunks (any device)."""
+        step, p = self.spec.plane_spacing_m, self.planes
+        j = torch.arange(p, dtype=torch.float32, device=flat.device)
+        heights = self.plane_lo + step * j  # (P,)
         per_chunk = max(1, CHUNK_ELEMENTS // p)
         for start in range(0, rows.numel(), per_chunk):
             idx = rows[start:start + per_chunk]
@@ -132,9 +145,7 @@ class HeightFieldSurface:
             post = iy.mul_(self.nx).add_(ix).to(torch.int32)
             err = flat.index_select(0, post.view(-1)).view(post.shape).sub_(heights).abs_()
             best = err.argmin(dim=1)  # first (lowest) plane on a tie
-            t_best[idx] = t0[idx] + dt[idx] * best.to(o.dtype)
-        ranges = t_best.clamp(0.0, self.spec.max_range_m)
-        return torch.where(hit, ranges, torch.full_like(ranges, math.inf)), hit, inside
+            t_best[idx] = t0[idx] + dt[idx] * best.to(t0.dtype)
 
     # ----- exact ray cast of the bilinear surface ------------------------------
     def height(self, flat: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

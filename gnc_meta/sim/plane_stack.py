@@ -1,0 +1,55 @@
+"""The inner loop of the paper's plane-stack altimeter model (sim/heightfield.py, "fast"),
+compiled with numba: for each ray, the plane whose height is closest to the elevation of
+the DTM post under its meeting point.
+
+The pure-torch path materialises (rays, planes) arrays of post indices and errors, about
+15 million elements a step for exp3's 10,000 landers x 4 beams x 381 planes, and spends
+its time gathering and reducing them. This kernel streams over the planes of each ray
+instead and keeps only the running best. It computes in the same float32 arithmetic, in
+the same order, so it picks the same plane (the lowest on a tie); tests/test_heightfield.py
+checks the two paths against each other. Without numba the torch path is used.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+try:  # numba is a dependency; a machine without it keeps the pure-torch path
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+
+def available() -> bool:
+    return numba is not None
+
+
+if numba is not None:
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def _best_planes(ax, bx, ay, by, flat, nx, planes, lo, step, out):  # pragma: no cover (compiled)
+        for r in numba.prange(ax.shape[0]):
+            best, best_err = 0, np.float32(np.inf)
+            for j in range(planes):
+                fj = np.float32(j)
+                ix = np.rint(ax[r] + bx[r] * fj)
+                iy = np.rint(ay[r] + by[r] * fj)
+                post = np.int32(iy * np.float32(nx) + ix)
+                err = abs(flat[post] - (lo + step * fj))
+                if err < best_err:  # strict: the first (lowest) plane wins a tie, as argmin
+                    best, best_err = j, err
+            out[r] = best
+
+
+def best_planes(ax: torch.Tensor, bx: torch.Tensor, ay: torch.Tensor, by: torch.Tensor, flat: torch.Tensor,
+                nx: int, planes: int, lo: float, step: float) -> torch.Tensor:
+    """Index (R,) of the best plane of each ray, from the float32 post coordinates
+    a + j b of its meeting points (R,) and the flat float32 elevations; every meeting
+    point must lie inside the map."""
+    out = np.empty(ax.shape[0], dtype=np.int64)
+    threads = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(threads)  # as many as torch may use: --threads 1 stays on one core
+    _best_planes(*(c.contiguous().numpy() for c in (ax, bx, ay, by, flat)), int(nx), int(planes),
+                 np.float32(lo), np.float32(step), out)
+    return torch.from_numpy(out)
