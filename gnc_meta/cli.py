@@ -99,8 +99,8 @@ def evaluate(
         None, "--policy", "-p", help="drdv, mlp or gru<T> (repeatable; default: DR/DV and every trained policy found)."),
     episodes: int = typer.Option(10_000, "--episodes", "-n", help="Test episodes per policy (the paper: 10,000)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the test episodes (same seed: same episodes, same numbers)."),
-    threads: Optional[int] = typer.Option(None, "--threads", help="Torch CPU threads (default: torch's; use 1 "
-                                          "when other jobs share the cores)."),
+    threads: int = typer.Option(1, "--threads", help="Torch CPU threads. One is as fast as two on an idle "
+                                "machine for these batches, and several times faster when other jobs share the cores."),
     policy_file: Optional[List[Path]] = typer.Option(
         None, "--policy-file", help="An agent trained elsewhere: a Stable-Baselines3 / sb3-contrib model (.zip) or a "
         "torch.export program (.pt2), see docs/ecosystem.md. Tested on the same episodes; its row is ext-<file stem>, "
@@ -110,17 +110,16 @@ def evaluate(
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
     under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/).
     Every training seed found is evaluated, all on the same test episodes."""
-    from gnc_meta.guidance.catalog import parse_policy
+    import torch
+
     from gnc_meta.controllers import available_policies, load_controller, trained_seeds
+    from gnc_meta.guidance.catalog import parse_policy
     from gnc_meta.io import ensure_dir
     from gnc_meta.shapes import check_surfaces
 
     positive("--episodes", episodes)
     check_seed(seed)
-    if threads is not None:
-        import torch
-
-        torch.set_num_threads(positive("--threads", threads))
+    torch.set_num_threads(positive("--threads", threads))
     specs = [get_experiment(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
     chosen = [parse_policy(p) for p in policy] if policy else None
     if policy_file and not experiment:
