@@ -2,7 +2,8 @@
 
 Policy: tanh layers 10*obs_dim -> int(sqrt(h1*h3)) -> 10*act_dim -> act_dim (linear).
 Value:  tanh layers 10*obs_dim -> int(sqrt(5*h1)) -> 5 -> 1 (linear).
-In the meta-RL networks layer 2 is a GRU (torch's fused nn.GRU, one layer).
+In the meta-RL networks layer 2 is a GRU (one layer): `FusedGRU`, nn.GRU's equations and
+parameters with a faster training pass on CPU (guidance/fused_gru.py).
 Weights Xavier-normal, biases zero; a Gaussian policy with a state-independent
 log-variance (initially -1) whose mean is the action at test time (REFERENCE).
 """
@@ -19,6 +20,7 @@ from gnc_meta.errors import UserError
 from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.contract import PolicyContract
+from gnc_meta.guidance.fused_gru import FusedGRU
 from gnc_meta.sim.lander import Observation
 
 
@@ -74,7 +76,7 @@ class Trunk(nn.Module):
         self.recurrent = recurrent
         self.hidden_size = h2
         self.l1 = nn.Linear(n_in, h1)
-        self.l2 = nn.GRU(h1, h2, batch_first=True) if recurrent else nn.Linear(h1, h2)
+        self.l2 = FusedGRU(h1, h2, batch_first=True) if recurrent else nn.Linear(h1, h2)
         self.l3 = nn.Linear(h2, h3)
         self.out = nn.Linear(h3, n_out)
 
