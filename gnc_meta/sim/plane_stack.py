@@ -27,9 +27,11 @@ def available() -> bool:
 
 if numba is not None:
 
-    @numba.njit(parallel=True, cache=True, nogil=True)
+    # Serial on purpose: a parallel numba loop leaves its OpenMP threads spinning after each
+    # call, which made torch's own element-wise ops 10x slower beside another job (measured).
+    @numba.njit(cache=True, nogil=True)
     def _best_planes(ax, bx, ay, by, flat, nx, planes, lo, step, out):  # pragma: no cover (compiled)
-        for r in numba.prange(ax.shape[0]):
+        for r in range(ax.shape[0]):
             best, best_err = 0, np.float32(np.inf)
             for j in range(planes):
                 fj = np.float32(j)
@@ -48,8 +50,6 @@ def best_planes(ax: torch.Tensor, bx: torch.Tensor, ay: torch.Tensor, by: torch.
     a + j b of its meeting points (R,) and the flat float32 elevations; every meeting
     point must lie inside the map."""
     out = np.empty(ax.shape[0], dtype=np.int64)
-    threads = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
-    numba.set_num_threads(threads)  # as many as torch may use: --threads 1 stays on one core
     _best_planes(*(c.contiguous().numpy() for c in (ax, bx, ay, by, flat)), int(nx), int(planes),
                  np.float32(lo), np.float32(step), out)
     return torch.from_numpy(out)
