@@ -5,9 +5,10 @@ the DTM post under its meeting point.
 The pure-torch path materialises (rays, planes) arrays of post indices and errors, about
 15 million elements a step for exp3's 10,000 landers x 4 beams x 381 planes, and spends
 its time gathering and reducing them. This kernel streams over the planes of each ray
-instead and keeps only the running best. It computes in the same float32 arithmetic, in
-the same order, so it picks the same plane (the lowest on a tie); tests/test_heightfield.py
-checks the two paths against each other. Without numba the torch path is used.
+instead and keeps only the running best. It reproduces the torch path's float32 arithmetic
+(including addcmul's single rounding), so it picks the same plane (the lowest on a tie):
+tests/test_heightfield.py checks the two paths against each other, and a whole 10,000-episode
+exp3 evaluation gives the same numbers. Without numba the torch path is used.
 """
 
 from __future__ import annotations
@@ -35,8 +36,10 @@ if numba is not None:
             best, best_err = 0, np.float32(np.inf)
             for j in range(planes):
                 fj = np.float32(j)
-                ix = np.rint(ax[r] + bx[r] * fj)
-                iy = np.rint(ay[r] + by[r] * fj)
+                # a + b j rounded once to float32, as torch.addcmul's fused multiply-add does (a
+                # float32 product is exact in float64); rounding twice differs in 5 % of points.
+                ix = np.rint(np.float32(np.float64(ax[r]) + np.float64(bx[r]) * np.float64(j)))
+                iy = np.rint(np.float32(np.float64(ay[r]) + np.float64(by[r]) * np.float64(j)))
                 post = np.int32(iy * np.float32(nx) + ix)
                 err = abs(flat[post] - (lo + step * fj))
                 if err < best_err:  # strict: the first (lowest) plane wins a tie, as argmin
