@@ -13,28 +13,25 @@ from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId, policy_names
 from gnc_meta.guidance.drdv import DrdvController
 
-POLICY_FILE = layout.POLICY_FILE
-
-
 class PolicyNotAvailable(UserError, LookupError):
     pass
 
 
 def policy_path(results_dir: Path, experiment: str, policy: PolicyId, seed: int = 0) -> Path:
-    return layout.seed_dir(results_dir, experiment, policy.name, seed) / POLICY_FILE
+    return layout.seed_dir(results_dir, experiment, policy.name, seed) / layout.POLICY_FILE
 
 
 def trained_seeds(results_dir: Path, experiment: str, policy: PolicyId) -> list[int]:
     """Training seeds of a learned row with a policy file (DR/DV: [0], it is not trained)."""
     if not policy.learned:
         return [0]
-    return layout.seeds_with(results_dir, experiment, policy.name, POLICY_FILE)
+    return layout.seeds_with(results_dir, experiment, policy.name, layout.POLICY_FILE)
 
 
 def available_policies(spec: ExperimentSpec, results_dir: Path) -> list[str]:
     """DR/DV where it is a baseline, plus every trained policy found on disk."""
     names = ["drdv"] if spec.drdv is not None else []
-    return policy_names(names + layout.rows_with(results_dir, spec.name, POLICY_FILE))
+    return policy_names(names + layout.rows_with(results_dir, spec.name, layout.POLICY_FILE))
 
 
 def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, seed: int = 0) -> Controller:

@@ -64,7 +64,7 @@ def tune(spec: ExperimentSpec, episodes: int = 1000, low: float = 1e-4, high: fl
     return {"experiment": spec.name, "episodes": episodes, "seed": TUNING_SEED,
             "score": "mean |r_f| / r_lim + mean |v_f| / v_lim (lower is better)",
             "best_gravity_mps2": best["gravity_mps2"], "best": best,
-            "trials": sorted(trials, key=lambda t: t["gravity_mps2"]), "code": io.code_version()}
+            "trials": sorted(trials, key=lambda t: t["gravity_mps2"])}
 
 
 def tuned_config(spec: ExperimentSpec, results_dir: Path) -> DrdvConfig:
