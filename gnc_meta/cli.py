@@ -507,6 +507,11 @@ def tune_drdv(
 
 from gnc_meta import cli_exp3  # noqa: E402,F401  (experiment 3: dtm, altimeter-accuracy, run exp3 ...)
 from gnc_meta import cli_exp6  # noqa: E402,F401  (experiment 6: shape import, run exp6 ...)
+from gnc_meta import cli_reproduce  # noqa: E402,F401  (reproduce: the whole plan on Ray)
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    # Run as `python -m gnc_meta.cli`, this file is __main__, and the command modules above
+    # registered on the app of the module gnc_meta.cli, a second copy: run that one.
+    from gnc_meta.cli import app as registered_app
+
+    sys.exit(registered_app())

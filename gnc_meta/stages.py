@@ -81,3 +81,12 @@ def write_tables(spec: ExperimentSpec, results_dir: Path) -> list[Path]:
         io.write_set(out, {**files, layout.TABLE_MANIFEST_FILE: io.json_text(manifest).encode()},
                      marker=layout.TABLE_MANIFEST_FILE)
     return [out / name for name in files]
+
+
+def write_seed_spread(spec: ExperimentSpec, results_dir: Path) -> Path | None:
+    """Write table_seeds.csv (mean and max over training seeds of each row's statistics)
+    when some row has more than one evaluated training seed; None when none has."""
+    from gnc_meta import tables
+
+    spread = tables.seed_spread(spec, results_dir)
+    return None if spread.empty else tables.write_seed_spread(spec, spread, results_dir)

@@ -18,7 +18,8 @@ LAYERS = [
               "gnc_meta.tables", "gnc_meta.plots", "gnc_meta.envs", "gnc_meta.terrain", "gnc_meta.shapes",
               "gnc_meta.altimeter_accuracy", "gnc_meta.rendering", "gnc_meta.report")),
     ("stages", ("gnc_meta.stages",)),
-    ("command line", ("gnc_meta.cli", "gnc_meta.cli_exp3", "gnc_meta.cli_exp6")),
+    ("plans", ("gnc_meta.plan", "gnc_meta.cluster")),
+    ("command line", ("gnc_meta.cli", "gnc_meta.cli_exp3", "gnc_meta.cli_exp6", "gnc_meta.cli_reproduce")),
 ]
 
 

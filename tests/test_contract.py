@@ -102,7 +102,7 @@ def test_an_observation_of_the_same_size_but_another_kind_is_refused():
 def test_checkpoints_from_before_the_observation_spec_still_match():
     from gnc_meta import io
     from gnc_meta.learning.ppo import TrainConfig
-    from gnc_meta.learning.train import _same_run
+    from gnc_meta.learning.train import same_run
 
     for name, exp in experiments.REGISTRY.items():
         if not isinstance(exp.training_sim.observation, StateFeatures):
@@ -111,5 +111,5 @@ def test_checkpoints_from_before_the_observation_spec_still_match():
                     "sim": io.to_jsonable(exp.training_sim)}
         legacy_sim = {k: v for k, v in identity["sim"].items() if k != "observation"}
         altitude = exp.training_sim.observation.altitude
-        assert _same_run({**identity, "sim": {**legacy_sim, "observe_altitude": altitude}}, identity, False)
-        assert not _same_run({**identity, "sim": {**legacy_sim, "observe_altitude": not altitude}}, identity, False)
+        assert same_run({**identity, "sim": {**legacy_sim, "observe_altitude": altitude}}, identity, False)
+        assert not same_run({**identity, "sim": {**legacy_sim, "observe_altitude": not altitude}}, identity, False)

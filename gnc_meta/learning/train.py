@@ -52,7 +52,7 @@ def config_for(policy: PolicyId, episodes: int | None, spec: ExperimentSpec, **o
     return TrainConfig(**(fields | overrides))
 
 
-def _identity(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int) -> dict:
+def run_identity(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int) -> dict:
     """What must match for a checkpoint to belong to this training run."""
     return {"experiment": spec.name, "policy": policy.name, "seed": seed,
             "train": io.to_jsonable(cfg), "sim": io.to_jsonable(spec.training_sim)}
@@ -81,7 +81,7 @@ def load_checkpoint(path: Path) -> dict:
 BOOKKEEPING = ("checkpoint_every",)  # TrainConfig fields that do not change the result
 
 
-def _same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
+def same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
     ignored = BOOKKEEPING + (("episodes",) if ignore_budget else ())
 
     defaults = io.to_jsonable(TrainConfig())  # fields added since a checkpoint was written
@@ -147,7 +147,7 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
 def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, out_dir: Path,
            resume: bool, restart: bool, on_update: Callable[[dict], None] | None) -> TrainResult:
     ckpt_path = out_dir / CHECKPOINT_FILE
-    identity = _identity(spec, policy, cfg, seed)
+    identity = run_identity(spec, policy, cfg, seed)
     make_sim = lander_factory(spec.training_sim)
     obs_dim, act_dim = spec.training_sim.obs_dim, LanderSim.act_dim
 
@@ -163,10 +163,10 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
     if resume and existing is None:
         raise _nothing_to_resume(ckpt_path)
     if existing is not None:
-        if existing["finished"] and _same_run(existing["identity"], identity, ignore_budget=False):
+        if existing["finished"] and same_run(existing["identity"], identity, ignore_budget=False):
             return TrainResult(out_dir, existing["update"], existing["update"] * cfg.episodes_per_update,
                                existing["wall_s"], True, pd.DataFrame(existing["curve"]))
-        if not _same_run(existing["identity"], identity, ignore_budget=resume):
+        if not same_run(existing["identity"], identity, ignore_budget=resume):
             raise CheckpointError(
                 f"checkpoint {ckpt_path} belongs to another configuration; pass --restart to overwrite it")
         if not resume:

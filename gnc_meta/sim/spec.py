@@ -270,10 +270,12 @@ class LanderSpec:
 
 def upgrade_spec_json(sim: dict) -> dict:
     """A LanderSpec as JSON (`io.to_jsonable`) from before `observation` replaced the
-    `observe_altitude` flag, or before the glideslope constraint, in today's fields (so older
+    `observe_altitude` flag, or before the glideslope constraint or the bonus's glideslope measure, in today's fields (so older
     checkpoints still match)."""
     sim = dict(sim)
     sim.setdefault("glideslope_constraint", None)
+    if isinstance(sim.get("reward"), dict):  # before `glideslope`: the bonus tested the velocity angle
+        sim["reward"] = {"glideslope": "velocity", "glideslope_ref_height_m": 2.0, **sim["reward"]}
     if "observe_altitude" in sim:
         sim["observation"] = {"altitude": sim.pop("observe_altitude")}
     return sim

@@ -1,0 +1,227 @@
+"""Run a plan (gnc_meta.plan) on Ray: one task per step, one CPU each, on this machine
+(`ray.init()` with one worker per core) or on an existing cluster (`address`).
+
+Each task writes its own results directory through the stages' atomic writes. A task
+decides from the disk, when it starts, whether to train from scratch, resume a checkpoint
+or skip: so a task that Ray retries after its worker died, and a reproduce killed and run
+again, both continue from the last checkpoint. Tables are written here in the driver, as
+soon as their evaluations are done (they take a second). Ray is an optional extra
+(pip install -e ".[cluster]"); nothing else in gnc-meta imports it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from gnc_meta import experiments, plan, stages
+from gnc_meta.errors import UserError
+from gnc_meta.guidance.catalog import parse_policy
+
+TASK_RETRIES = 3  # a worker that dies (killed, out of memory) is replaced and its task rerun
+
+
+def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], None] = lambda _: None) -> dict:
+    """Run one step where this process is (a Ray worker, or a test); returns what it did."""
+    import torch
+
+    torch.set_num_threads(1)  # one task per core
+    report({"started": True, "pid": os.getpid()})
+    spec = experiments.get_variant(step.experiment)
+    start = time.perf_counter()
+    if step.kind == "train":
+        state, reason, saved = plan.training_state(step, results_dir)
+        report({"note": f"resumed from update {saved['update']}" if state == "resume" else reason})
+        cfg = plan.train_config(step)
+
+        def on_update(row):
+            report({"done": row["update"], "total": cfg.updates})
+
+        result = stages.train_row(spec, parse_policy(step.policy), step.seed, results_dir, step.episodes or None,
+                                  resume=state == "resume", restart=state == "redo", on_update=on_update)
+        resumed = f"resumed from update {saved['update']}" if state == "resume" else ""
+        return {"state": state, "note": resumed, "updates": result.updates, "wall_s": time.perf_counter() - start}
+    if step.kind == "evaluate":
+        report({"total": step.episodes, "done": 0})
+        done = [0]
+
+        def on_step(k):
+            done[0] += k
+            report({"done": done[0], "total": step.episodes})
+
+        result = stages.evaluate_row(spec, parse_policy(step.policy), step.episodes, plan.TEST_SEED, results_dir,
+                                     train_seed=step.seed, on_step=on_step)
+        return {"state": "run", "success_rate": result.summary["success_rate"],
+                "wall_s": time.perf_counter() - start}
+    if step.kind == "tune":
+        stages.tune_drdv(spec, plan.TUNE_EPISODES, plan.TUNE_LOW, plan.TUNE_HIGH, results_dir)
+        return {"state": "run", "wall_s": time.perf_counter() - start}
+    if step.kind == "table":
+        stages.write_tables(spec, results_dir)
+        stages.write_seed_spread(spec, results_dir)
+        return {"state": "run", "wall_s": time.perf_counter() - start}
+    raise ValueError(f"unknown step kind {step.kind!r}")
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise UserError("gnc-meta reproduce runs on Ray, which is not installed; "
+                        "pip install -e \".[cluster]\" (or pip install ray)") from None
+    return ray
+
+
+def start(address: str | None, workers: int | None):
+    """Connect to the cluster at `address`, or start Ray here with `workers` CPUs."""
+    ray = _ray()
+    # Ray nices its workers (15) to keep its own daemons responsive; beside other jobs that
+    # starves the trainings, so a local instance runs them at normal priority.
+    os.environ.setdefault("RAY_worker_niceness", "0")
+    options = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+    if address:
+        check_reachable(address)
+    try:
+        if address:
+            ray.init(address=address, **options)
+        else:
+            ray.init(num_cpus=workers or os.cpu_count() or 1, **options)
+    except Exception as exc:  # Ray raises ConnectionError, RuntimeError or its own types
+        where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UserError(f"cannot start or reach {where} ({first}); check the address "
+                        "(ray status there shows it), or leave --address out to run here") from None
+    return ray
+
+
+CONNECT_TIMEOUT_S = 5.0
+
+
+def check_reachable(address: str) -> None:
+    """Fail in seconds on an address nothing listens at (ray.init would retry for minutes).
+    'auto' (the cluster on this machine) is left to Ray, which fails at once without one."""
+    import socket
+
+    if address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise UserError(f"--address must be host:port (or ray://host:port, or auto), got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise UserError(f"cannot reach the Ray cluster at {address!r} ({exc.strerror or exc}); check the "
+                        "address (ray status on the head node prints it), or leave --address out to run here") from None
+
+
+@dataclass
+class Event:
+    step: str
+    kind: str  # "queued" (submitted), "start" (a worker took it), "progress", "done", "failed"
+    info: dict
+
+
+def needs_ray(planned: list[plan.Planned]) -> bool:
+    """Whether any step to run is a Ray task (tables are written in the driver)."""
+    return any(p.todo and p.step.kind != "table" for p in planned)
+
+
+def run(planned: list[plan.Planned], results_dir: Path, ray=None,
+        on_event: Callable[[Event], None] = lambda _: None, poll_s: float = 0.5) -> dict[str, str]:
+    """Run every step of the plan that is not done, dependencies first, on `ray` (from
+    `start`; shut down at the end), and return each run step's outcome: "done", "failed: ...",
+    or "skipped: ..." for the dependents of a failure."""
+    todo = {p.step.id: p for p in planned if p.todo}
+    outcome: dict[str, str] = {}
+    if ray is None and needs_ray(planned):
+        raise ValueError("this plan has Ray tasks: pass ray=start(...)")
+    results_dir = results_dir.resolve()  # the workers' working directory is not ours
+    board = _board(ray) if ray else None
+    remote = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_remote_step) if ray else None
+    running: dict = {}  # ObjectRef -> step id
+    finished = {p.step.id for p in planned if not p.todo}
+    try:
+        while todo or running:
+            for sid, item in list(todo.items()):
+                failed_need = next((n for n in item.step.needs if outcome.get(n, "").startswith(("failed", "skipped"))), None)
+                if failed_need:
+                    outcome[sid] = f"skipped: {failed_need} did not finish"
+                    on_event(Event(sid, "failed", {"error": outcome[sid]}))
+                    del todo[sid]
+                elif all(n in finished for n in item.step.needs):
+                    del todo[sid]
+                    if item.step.kind == "table":  # a second's work: here, not a task
+                        on_event(Event(sid, "start", {}))
+                        _finish(sid, _local(item.step, results_dir), outcome, finished, on_event)
+                    else:
+                        on_event(Event(sid, "queued", {}))
+                        running[remote.remote(item.step.to_dict(), str(results_dir), board)] = sid
+            if not running:
+                if todo:  # cannot happen with a plan from gnc_meta.plan: every need is a step of it
+                    raise RuntimeError(f"steps wait on steps not in the plan: {sorted(todo)}")
+                continue
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)
+            for ref in ready:
+                sid = running.pop(ref)
+                try:
+                    result = {"ok": ray.get(ref)}
+                except Exception as exc:  # the step raised, or its retries ran out
+                    result = {"error": _reason(exc)}
+                _finish(sid, result, outcome, finished, on_event)
+            for sid, info in ray.get(board.take.remote()).items():
+                if info.pop("started", False):
+                    on_event(Event(sid, "start", {}))
+                on_event(Event(sid, "progress", info))
+    finally:
+        if ray is not None:
+            ray.shutdown()
+    return outcome
+
+
+def _finish(sid: str, result: dict, outcome: dict, finished: set, on_event) -> None:
+    if "ok" in result:
+        outcome[sid] = "done"
+        finished.add(sid)
+        on_event(Event(sid, "done", result["ok"]))
+    else:
+        outcome[sid] = f"failed: {result['error']}"
+        on_event(Event(sid, "failed", result))
+
+
+def _local(step: plan.Step, results_dir: Path) -> dict:
+    try:
+        return {"ok": execute_step(step, results_dir)}
+    except Exception as exc:
+        return {"error": _reason(exc)}
+
+
+def _reason(exc: BaseException) -> str:
+    cause = getattr(exc, "cause", None) or exc  # a RayTaskError wraps the step's own exception
+    text = str(cause).strip().splitlines()
+    return f"{type(cause).__name__}: {text[-1] if text else ''}".strip(": ")
+
+
+def _remote_step(step: dict, results_dir: str, board) -> dict:
+    sid = plan.Step.from_dict(step).id
+    return execute_step(plan.Step.from_dict(step), Path(results_dir),
+                        report=lambda info: board.put.remote(sid, info))
+
+
+def _board(ray):
+    """An actor where tasks leave their latest progress and the driver collects it."""
+
+    class Board:
+        def __init__(self):
+            self.latest: dict[str, dict] = {}
+
+        def put(self, sid: str, info: dict) -> None:
+            self.latest.setdefault(sid, {}).update(info)
+
+        def take(self) -> dict[str, dict]:
+            latest, self.latest = self.latest, {}
+            return latest
+
+    return ray.remote(num_cpus=0)(Board).remote()

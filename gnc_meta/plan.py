@@ -1,0 +1,294 @@
+"""The plan of `gnc-meta reproduce`: every step the chosen experiments' tables need (tune
+DR/DV, train, evaluate, write the tables), which of them are already done, and what the
+rest should cost. Pure bookkeeping over the results directory; `gnc_meta.cluster` runs it.
+
+A step is done when what it wrote was made from the inputs it would use now:
+- train: a finished checkpoint whose identity (experiment, policy, seed, training and
+  simulator configuration) equals this one's, the test `gnc-meta train` itself applies
+  before skipping. An unfinished one of the same identity is resumed.
+- evaluate: a summary whose manifest names the same test episodes (count and seed), the
+  same simulator configuration and the same policy: the sha256 of the policy file for a
+  learned row, the controller's configuration (tuned gravity included) for DR/DV.
+- tune: a tuning.json for the experiment.
+- table: a table_manifest.json naming exactly the summaries on disk, by sha256.
+
+The code version is recorded in every manifest but is not an input here: a step is not
+redone because a commit changed something it does not use. After a change that does
+affect results, rerun the step with its own command (`gnc-meta train ... --restart`).
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from gnc_meta import experiments, io, layout
+from gnc_meta.errors import UserError
+from gnc_meta.guidance.catalog import PolicyId, parse_policy
+
+TEST_EPISODES = 10_000  # the paper's test set per row
+TEST_SEED = 0  # the test episodes of every row and every training seed
+TUNE_EPISODES, TUNE_LOW, TUNE_HIGH = 1000, 1e-4, 0.1  # gnc-meta tune-drdv's defaults
+DEFAULT_TRAIN_S_PER_EPISODE = 0.08  # when no committed training says better (a GRU-60 here)
+DEFAULT_EVALUATE_S = 20.0
+TUNE_S, TABLE_S = 60.0, 1.0
+
+KINDS = ("tune", "train", "evaluate", "table")
+
+
+@dataclass(frozen=True)
+class Step:
+    """One unit of work; its id names it in the plan, the view and the logs."""
+    kind: str  # one of KINDS
+    experiment: str  # a registered name or a variant NAME@key=value
+    policy: str = ""  # "" for tune and table
+    seed: int = 0  # the training seed (the row's directory); tests always use TEST_SEED
+    episodes: int = 0  # training budget (0: the experiment's) or test episodes
+    needs: tuple[str, ...] = ()  # ids of the steps that must finish first
+
+    @property
+    def id(self) -> str:
+        parts = [self.kind, self.experiment] + ([self.policy] if self.policy else [])
+        return " ".join(parts) + (f" seed{self.seed}" if self.kind in ("train", "evaluate") else "")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Step":
+        return cls(**{**data, "needs": tuple(data["needs"])})
+
+
+@dataclass
+class Planned:
+    step: Step
+    state: str  # "done", "run", "resume" (a checkpoint of this training exists) or "redo" (stale output)
+    reason: str
+    estimate_s: float  # CPU seconds, one thread
+    progress: dict = field(default_factory=dict)  # filled while running
+
+    @property
+    def todo(self) -> bool:
+        return self.state != "done"
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0,1,2' or '0-2' -> [0, 1, 2]."""
+    seeds: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        try:
+            if "-" in part[1:]:
+                low, high = (int(x) for x in part.split("-", 1))
+                if high < low:
+                    raise ValueError
+                seeds.extend(range(low, high + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise UserError(f"--seeds takes training seeds like 0,1,2 or 0-2, got {text!r}") from None
+    if any(s < 0 for s in seeds):
+        raise UserError(f"--seeds must be non-negative integers, got {text!r}")
+    return sorted(set(seeds))
+
+
+def steps_for(names: list[str], seeds: list[int], train_episodes: int = 0,
+              test_episodes: int = TEST_EPISODES, policies: list[str] | None = None) -> list[Step]:
+    """Every step the tables of `names` need (only the rows in `policies`, when given),
+    dependencies before their dependents."""
+    steps: list[Step] = []
+    for name in names:
+        spec = experiments.get_variant(name)
+        rows = [p for p in spec.policies if policies is None or p in policies]
+        if policies and not rows:
+            raise UserError(f"{spec.name} has no row {' or '.join(policies)}; its rows: {', '.join(spec.policies)}")
+        evaluations: list[str] = []
+        tune = None
+        if spec.drdv is not None and spec.sim.asteroid is not None and "drdv" in rows:
+            tune = Step("tune", spec.name)
+            steps.append(tune)
+        for policy in rows:
+            pid = parse_policy(policy)
+            if not pid.learned:
+                evaluate = Step("evaluate", spec.name, policy, 0, test_episodes, (tune.id,) if tune else ())
+                steps.append(evaluate)
+                evaluations.append(evaluate.id)
+                continue
+            for seed in seeds:
+                train = Step("train", spec.name, policy, seed, train_episodes)
+                evaluate = Step("evaluate", spec.name, policy, seed, test_episodes, (train.id,))
+                steps += [train, evaluate]
+                evaluations.append(evaluate.id)
+        steps.append(Step("table", spec.name, needs=tuple(evaluations)))
+    return steps
+
+
+def plan(names: list[str], seeds: list[int], results_dir: Path, train_episodes: int = 0,
+         test_episodes: int = TEST_EPISODES, policies: list[str] | None = None) -> list[Planned]:
+    """The steps with their state and estimated cost; a step whose input is redone is redone."""
+    steps = steps_for(names, seeds, train_episodes, test_episodes, policies)
+    costs = _training_costs(results_dir)
+    planned: dict[str, Planned] = {}
+    for step in steps:
+        upstream_todo = [planned[n].step.id for n in step.needs if planned[n].todo]
+        if upstream_todo and step.kind != "table":
+            state, reason = "run", f"needs {upstream_todo[0]}"
+        else:
+            state, reason = CHECKS[step.kind](step, results_dir)
+            if upstream_todo:  # a table whose rows change is rewritten
+                state, reason = "run", f"needs {upstream_todo[0]}"
+        planned[step.id] = Planned(step, state, reason, _estimate(step, state, results_dir, costs))
+    return list(planned.values())
+
+
+# ----- is a step done? ---------------------------------------------------------
+
+def _spec_and_policy(step: Step):
+    return experiments.get_variant(step.experiment), parse_policy(step.policy) if step.policy else None
+
+
+def train_config(step: Step):
+    from gnc_meta.learning.train import config_for
+
+    spec, pid = _spec_and_policy(step)
+    return config_for(pid, step.episodes or None, spec)
+
+
+def training_state(step: Step, results_dir: Path) -> tuple[str, str, dict | None]:
+    """("done" | "resume" | "redo" | "run", reason, checkpoint) for a training step."""
+    from gnc_meta.learning.train import CHECKPOINT_FILE, CheckpointError, run_identity, same_run, load_checkpoint
+
+    spec, pid = _spec_and_policy(step)
+    path = layout.seed_dir(results_dir, spec.name, pid.name, step.seed) / CHECKPOINT_FILE
+    if not path.exists():
+        return "run", "not trained", None
+    try:
+        saved = load_checkpoint(path)
+    except CheckpointError:
+        return "redo", "unreadable checkpoint", None
+    identity = run_identity(spec, pid, train_config(step), step.seed)
+    if saved["finished"] and same_run(saved["identity"], identity, ignore_budget=False):
+        return "done", f"trained ({saved['update']} updates)", saved
+    if not saved["finished"] and same_run(saved["identity"], identity, ignore_budget=False):
+        return "resume", f"checkpoint at update {saved['update']}", saved
+    return "redo", "trained with another configuration", saved
+
+
+def _check_train(step: Step, results_dir: Path) -> tuple[str, str]:
+    state, reason, _ = training_state(step, results_dir)
+    return state, reason
+
+
+def _check_evaluate(step: Step, results_dir: Path) -> tuple[str, str]:
+    from gnc_meta.sim.spec import upgrade_spec_json
+
+    spec, pid = _spec_and_policy(step)
+    row = layout.seed_dir(results_dir, spec.name, pid.name, step.seed)
+    if not (row / layout.SUMMARY_FILE).exists() or not (row / layout.MANIFEST_FILE).exists():
+        return "run", "not evaluated"
+    try:
+        saved = json.loads((row / layout.MANIFEST_FILE).read_text())
+    except (OSError, ValueError):
+        return "redo", "unreadable manifest"
+    if saved.get("episodes") != step.episodes or saved.get("seed") != TEST_SEED:
+        return "redo", f"tested on {saved.get('episodes')} episodes, seed {saved.get('seed')}"
+    if upgrade_spec_json(saved.get("sim", {})) != upgrade_spec_json(io.to_jsonable(spec.sim)):
+        return "redo", "tested on another simulator configuration"
+    if pid.learned:
+        policy = row / layout.POLICY_FILE
+        tested = saved.get("policy_file", {}).get("sha256")
+        if not policy.exists() or tested != io.sha256(policy.read_bytes()):
+            return "redo", "tested another policy file"
+    else:
+        from gnc_meta.controllers import load_controller
+
+        try:
+            current = io.to_jsonable(load_controller(spec, pid, results_dir).config)
+        except UserError:
+            return "run", "DR/DV not tuned"
+        if saved.get("controller") != current:
+            return "redo", "tested another controller configuration"
+    return "done", "evaluated"
+
+
+def _check_tune(step: Step, results_dir: Path) -> tuple[str, str]:
+    if layout.tuning_path(results_dir, step.experiment).exists():
+        return "done", "tuned"
+    return "run", "not tuned"
+
+
+def _check_table(step: Step, results_dir: Path) -> tuple[str, str]:
+    from gnc_meta import tables
+
+    path = layout.table_path(results_dir, step.experiment, layout.TABLE_MANIFEST_FILE)
+    if not path.exists():
+        return "run", "no table"
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return "redo", "unreadable table manifest"
+    current = {}
+    for name in tables.evaluated_policies(results_dir, step.experiment):
+        summary = layout.row_dir(results_dir, step.experiment, name) / layout.SUMMARY_FILE
+        current[name] = io.sha256(summary.read_bytes())
+    if {k: v.get("sha256") for k, v in saved.get("rows", {}).items()} != current:
+        return "redo", "rows changed since the table was written"
+    for name, digest in saved.get("files", {}).items():
+        file = layout.table_path(results_dir, step.experiment, name)
+        if not file.exists() or io.sha256(file.read_bytes()) != digest:
+            return "redo", f"{name} differs from its manifest"
+    return "done", "up to date"
+
+
+CHECKS: dict[str, Callable[[Step, Path], tuple[str, str]]] = {
+    "train": _check_train, "evaluate": _check_evaluate, "tune": _check_tune, "table": _check_table}
+
+
+# ----- what a step should cost -------------------------------------------------
+
+def _training_costs(results_dir: Path) -> dict[tuple[str, str], float]:
+    """Seconds per training episode of every committed training, by (experiment, policy)."""
+    costs: dict[tuple[str, str], list[float]] = {}
+    for path in results_dir.rglob(layout.TRAIN_MANIFEST_FILE):
+        try:
+            saved = json.loads(path.read_text())
+            wall = saved.get("timing", {}).get("wall_s", saved.get("wall_s"))
+            per_episode = float(wall) / float(saved["episodes"])
+        except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+            continue
+        costs.setdefault((saved.get("experiment", ""), saved.get("policy", "")), []).append(per_episode)
+    return {key: statistics.median(values) for key, values in costs.items()}
+
+
+def _estimate(step: Step, state: str, results_dir: Path, costs: dict[tuple[str, str], float]) -> float:
+    """Estimated CPU seconds: from this row's own committed training if there is one, else
+    the median of the same policy's trainings in other experiments, else a default."""
+    if step.kind == "table":
+        return TABLE_S
+    if step.kind == "tune":
+        return TUNE_S
+    if step.kind == "evaluate":
+        for seed in (step.seed, 0):  # this seed's last evaluation, else seed 0's
+            manifest = layout.seed_dir(results_dir, step.experiment, step.policy, seed) / layout.MANIFEST_FILE
+            try:
+                saved = json.loads(manifest.read_text())
+                return float(saved["timing"]["wall_s"]) * step.episodes / float(saved["episodes"])
+            except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+                continue
+        return DEFAULT_EVALUATE_S * step.episodes / TEST_EPISODES
+    own = costs.get((step.experiment, step.policy))
+    same_policy = [c for (_, policy), c in costs.items() if policy == step.policy]
+    per_episode = own or (statistics.median(same_policy) if same_policy else DEFAULT_TRAIN_S_PER_EPISODE)
+    episodes = step.episodes or experiments.get_variant(step.experiment).train_episodes
+    return per_episode * episodes
+
+
+def format_duration(seconds: float) -> str:
+    seconds = max(0.0, seconds)
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"

@@ -1,0 +1,219 @@
+"""gnc-meta reproduce: the plan knows what is done, Ray runs the rest, a killed worker's
+training resumes from its checkpoint and ends as an uninterrupted one, bad input exits 2."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from gnc_meta import cluster, experiments, layout, plan
+from gnc_meta.cli import app
+from gnc_meta.errors import UserError
+
+# The smallest experiment with a DR/DV row and learned rows, and the cheapest learned row.
+SMALL = min((s for s in experiments.REGISTRY.values() if s.drdv is not None and len(s.policies) > 1
+             and s.sim.asteroid is None and s.sim.observation.dim < 10), key=lambda s: len(s.policies))
+CHEAP = next(p for p in SMALL.policies if p == "mlp")
+EPISODES = 60  # two updates
+TEST_EPISODES = 100
+
+
+def _only(planned, kind, policy=CHEAP, seed=0):
+    return next(p for p in planned if p.step.kind == kind and p.step.policy == (policy if kind in ("train", "evaluate")
+                                                                               else "") and p.step.seed == seed)
+
+
+def test_seeds_parse_and_reject():
+    assert plan.parse_seeds("0,1,2") == [0, 1, 2] == plan.parse_seeds("0-2") == plan.parse_seeds("2, 0,1,1")
+    for bad in ("a", "1-", "-1", "3-1", ""):
+        with pytest.raises(UserError):
+            plan.parse_seeds(bad)
+
+
+def test_plan_lists_every_step_of_every_registered_table():
+    names = [s.name for s in experiments.REGISTRY.values() if s.paper]
+    steps = plan.steps_for(names, [0, 1])
+    ids = [s.id for s in steps]
+    assert len(ids) == len(set(ids))
+    for spec in map(experiments.get, names):
+        learned = [p for p in spec.policies if p != "drdv"]
+        trains = [s for s in steps if s.kind == "train" and s.experiment == spec.name]
+        assert sorted((s.policy, s.seed) for s in trains) == sorted((p, k) for p in learned for k in (0, 1))
+        assert sum(s.kind == "table" and s.experiment == spec.name for s in steps) == 1
+    position = {sid: i for i, sid in enumerate(ids)}
+    assert all(position[need] < position[s.id] for s in steps for need in s.needs)  # dependencies first
+
+
+def test_plan_sees_what_is_done_and_what_changed(tmp_path):
+    names = [SMALL.name]
+    fresh = plan.plan(names, [0], tmp_path, EPISODES, TEST_EPISODES)
+    assert all(p.state == "run" for p in fresh) and all(p.estimate_s > 0 for p in fresh)
+    for kind in ("train", "evaluate"):
+        cluster.execute_step(_only(fresh, kind).step, tmp_path)
+    after = plan.plan(names, [0], tmp_path, EPISODES, TEST_EPISODES)
+    assert _only(after, "train").state == _only(after, "evaluate").state == "done"
+    assert _only(after, "table").state == "run"  # the other rows are not evaluated yet
+    # Another budget is another training; more test episodes another evaluation.
+    assert _only(plan.plan(names, [0], tmp_path, 2 * EPISODES, TEST_EPISODES), "train").state == "redo"
+    assert _only(plan.plan(names, [0], tmp_path, EPISODES, 2 * TEST_EPISODES), "evaluate").state == "redo"
+    # A policy file that is not the one tested makes its evaluation stale.
+    policy = layout.seed_dir(tmp_path, SMALL.name, CHEAP) / layout.POLICY_FILE
+    policy.write_bytes(policy.read_bytes() + b"\0")
+    assert _only(plan.plan(names, [0], tmp_path, EPISODES, TEST_EPISODES), "evaluate").state == "redo"
+
+
+def test_an_interrupted_training_is_planned_as_resume_and_resumes(tmp_path):
+    from gnc_meta import stages
+    from gnc_meta.guidance.catalog import parse_policy
+
+    def stop(row):
+        raise KeyboardInterrupt  # as a Ctrl-C after the first update: a checkpoint at update 1
+
+    with pytest.raises(KeyboardInterrupt):
+        stages.train_row(SMALL, parse_policy(CHEAP), 0, tmp_path, EPISODES, on_update=stop)
+    step = _only(plan.plan([SMALL.name], [0], tmp_path, EPISODES, TEST_EPISODES), "train")
+    assert (step.state, step.reason) == ("resume", "checkpoint at update 1")
+    assert cluster.execute_step(step.step, tmp_path)["note"] == "resumed from update 1"
+    assert _only(plan.plan([SMALL.name], [0], tmp_path, EPISODES, TEST_EPISODES), "train").state == "done"
+
+
+def test_table_step_is_done_until_a_summary_changes(tmp_path):
+    def planned():
+        return plan.plan([SMALL.name], [0], tmp_path, EPISODES, TEST_EPISODES, ["drdv"])
+
+    def table_step():
+        return _only(planned(), "table")
+
+    cluster.execute_step(_only(planned(), "evaluate", "drdv").step, tmp_path)
+    assert table_step().state == "run"
+    cluster.execute_step(table_step().step, tmp_path)
+    assert table_step().state == "done"
+    summary = layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE
+    summary.write_text(summary.read_text() + " ")
+    assert table_step().state == "redo"
+
+
+def test_committed_results_are_up_to_date():
+    """A fresh clone's results: the steps of every committed table row are done (nothing
+    would retrain or re-evaluate), so the code still accepts what produced them."""
+    from gnc_meta import tables
+
+    results = Path(__file__).resolve().parent.parent / "results"
+    stale, checked = [], 0
+    for spec in experiments.REGISTRY.values():
+        rows = [p for p in tables.evaluated_policies(results, spec.name) if p in spec.policies]
+        if not rows or not (results / spec.name / layout.TABLE_MANIFEST_FILE).exists():
+            continue
+        planned = plan.plan([spec.name], [0], results, policies=rows)
+        stale += [f"{p.step.id}: {p.reason}" for p in planned if p.todo and p.step.kind != "table"]
+        checked += len(planned)
+    assert checked and not stale, stale
+
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["reproduce", "no-such-experiment", "--dry-run"], "unknown experiment"),
+    (["reproduce", "--seeds", "x", "--dry-run"], "--seeds"),
+    (["reproduce", "--episodes", "0", "--dry-run"], "--episodes"),
+    (["reproduce", "--workers", "0", "--dry-run"], "--workers"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, says, tmp_path):
+    result = runner.invoke(app, args + ["--results-dir", str(tmp_path)])
+    assert result.exit_code == 2, result.output
+    assert says in result.output and "Traceback" not in result.output
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_dry_run_lists_the_trainings_of_new_seeds(tmp_path):
+    result = runner.invoke(app, ["reproduce", SMALL.name, "--seeds", "1,2", "--dry-run", "--results-dir", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    for policy in SMALL.policies:
+        if policy != "drdv":
+            assert f"train {SMALL.name} {policy} seed1" in result.output
+            assert f"train {SMALL.name} {policy} seed2" in result.output
+    assert not any(tmp_path.iterdir())
+
+
+ray = pytest.importorskip("ray", reason="gnc-meta reproduce's Ray tests need pip install -e '.[cluster]'")
+
+
+def test_unreachable_address_is_one_line_and_exit_2(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "gnc_meta.cli", "reproduce", SMALL.name, "--episodes", "30",
+                             "--address", "127.0.0.1:9", "--results-dir", str(tmp_path)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert "127.0.0.1:9" in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not any(tmp_path.iterdir())
+
+
+KILL_EPISODES = 1200  # 40 updates: a checkpoint at update 20, then time to kill the worker
+
+
+def _worker_pids() -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if (entry / "cmdline").read_bytes().startswith(b"ray::_remote_step"):
+                    pids.append(int(entry.name))
+            except OSError:
+                pass
+    return pids
+
+
+def _curve(path: Path) -> pd.DataFrame:
+    timing = ["update_s"]
+    return pd.read_csv(path).drop(columns=timing)
+
+
+def test_killed_worker_is_retried_and_resumes_exactly(tmp_path):
+    """Kill the Ray worker mid-training: Ray reruns the task, which resumes the checkpoint;
+    the result equals an uninterrupted training of the same row."""
+    killed_dir, reference_dir = tmp_path / "killed", tmp_path / "reference"
+    step = plan.Step("train", SMALL.name, CHEAP, 0, KILL_EPISODES)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    driver = subprocess.Popen([sys.executable, "-m", "gnc_meta.cli", "reproduce", SMALL.name, "-p", CHEAP, "--workers", "1",
+                               "--episodes", str(KILL_EPISODES), "--eval-episodes", str(TEST_EPISODES),
+                               "--results-dir", str(killed_dir)],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    checkpoint = layout.seed_dir(killed_dir, SMALL.name, CHEAP) / layout.CHECKPOINT_FILE
+    killed = []
+
+    def kill_when_checkpointed():
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline and driver.poll() is None:
+            if checkpoint.exists() and (pids := _worker_pids()):
+                for pid in pids:
+                    os.kill(pid, signal.SIGKILL)
+                killed.extend(pids)
+                return
+            time.sleep(0.05)
+
+    watcher = threading.Thread(target=kill_when_checkpointed)
+    watcher.start()
+    cluster.execute_step(step, reference_dir)  # meanwhile, on the other core
+    watcher.join()
+    output, _ = driver.communicate(timeout=900)
+    assert killed, output
+    assert driver.returncode == 0, output
+    assert "resumed from update" in output, output
+    a = layout.seed_dir(killed_dir, SMALL.name, CHEAP)
+    b = layout.seed_dir(reference_dir, SMALL.name, CHEAP)
+    pd.testing.assert_frame_equal(_curve(a / layout.CURVE_FILE), _curve(b / layout.CURVE_FILE))
+    weights_a = torch.load(a / layout.POLICY_FILE, weights_only=False)["policy"]
+    weights_b = torch.load(b / layout.POLICY_FILE, weights_only=False)["policy"]
+    assert weights_a.keys() == weights_b.keys()
+    assert all(torch.equal(weights_a[k], weights_b[k]) for k in weights_a)
+    assert (layout.table_path(killed_dir, SMALL.name, layout.TABLE_CSV_FILE)).exists()
