@@ -110,3 +110,26 @@ MARS_GRAVITY = ExperimentSpec(
     reproduces="none (the paper reports only that recurrent policies with >= 20 unroll steps landed consistently)",
     drdv=drdv_for(NOMINAL),
 )
+
+
+# The authors' implementation trained on a slightly different Mars distribution (REFERENCE,
+# "Conflicts"): Isp 210 s (exp2: 210 / 6), exp1's thrust 4 000 to 24 000 N, lateral disturbance
+# U(-0.186, 0.186) m/s^2 and the vertical within +-5 % of g (+-0.186), initial mass within +-5 %
+# of 2 000 kg. Not a paper experiment: scripts/ablate.py --authors-training trains on it (the
+# tests stay the paper's) to see whether it explains the exp1 corner (docs/findings.md).
+AUTHORS_ISP_S = 210.0
+AUTHORS_EXP1_THRUST_MIN_N = 4000.0
+AUTHORS_DISTURBANCE_MPS2 = 0.186
+AUTHORS_MASS_FRACTION = 0.05
+
+
+def authors_training_sim(sim: LanderSpec) -> LanderSpec:
+    """`sim` with the authors' training distribution (Isp scaled by 210 / 225, so exp2's
+    Isp / 6 stays a sixth; T_min 4 000 N where T_max is exp1's 24 000 N)."""
+    vehicle = replace(sim.vehicle, isp_s=sim.vehicle.isp_s * AUTHORS_ISP_S / 225.0)
+    if sim.vehicle.thrust_max_n == 24000.0:
+        vehicle = replace(vehicle, thrust_min_n=AUTHORS_EXP1_THRUST_MIN_N)
+    d, m = AUTHORS_DISTURBANCE_MPS2, sim.vehicle.nominal_wet_mass_kg
+    return replace(sim, vehicle=vehicle, disturbance_mps2=box((-d, d), (-d, d), (-d, d)),
+                   initial=replace(sim.initial, mass_kg=box((m * (1 - AUTHORS_MASS_FRACTION),
+                                                             m * (1 + AUTHORS_MASS_FRACTION)))))
