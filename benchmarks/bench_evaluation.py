@@ -16,8 +16,10 @@ problem) and the peak RSS of the process.
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -93,6 +95,9 @@ def main(argv=None) -> None:
                         help="episodes run one at a time through LanderEnv")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=None, metavar="PATH",
+                        help="also write the figures as JSON (per case wall_s, episodes_per_s, env_steps_per_s, "
+                             "plus the load average)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.single_episodes < 1:
         parser.error("--episodes and --single-episodes must be >= 1")
@@ -111,6 +116,17 @@ def main(argv=None) -> None:
                 speedup)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
     print(f"peak RSS: {peak:,.1f} MiB")
+    if args.json is not None:
+        from gnc_meta import io
+
+        cases = [{"case": name, "episodes": r["episodes"], "wall_s": round(r["wall_s"], 4),
+                  "episodes_per_s": round(r["episodes"] / r["wall_s"], 1),
+                  "env_steps_per_s": round(r["steps"] / r["wall_s"], 1)}
+                 for name, r in (("batched", batched), ("single", single))]
+        io.write_json(args.json, {"benchmark": "evaluation", "experiment": exp.name, "policy": "drdv",
+                                  "threads": torch.get_num_threads(), "loadavg_1_5_15": list(os.getloadavg()),
+                                  "speedup_batched_vs_single": speedup, "code": io.code_version(), "cases": cases})
+        print(f"wrote {args.json}")
 
 
 if __name__ == "__main__":

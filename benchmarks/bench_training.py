@@ -330,6 +330,9 @@ def main(argv=None) -> None:
     parser.add_argument("--results-dir", type=Path, default=Path("results"),
                         help="where real trainings' learning curves are looked for (default results)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=None, metavar="PATH",
+                        help="also write the figures as JSON: per case env_steps_per_s, s_per_update, "
+                             "projected_30k_min, ratio_vs_sb3 (same run), plus the load average")
     args = parser.parse_args(argv)
     if args.updates < 1 or args.sb3_steps < 1 or args.threads < 1:
         parser.error("--updates, --sb3-steps and --threads must be >= 1")
@@ -446,6 +449,29 @@ def main(argv=None) -> None:
                       f"{r['steps_per_s'] / sb3['steps_per_s']:,.1f}x")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS: {peak:,.1f} MiB; command: {' '.join([Path(sys.argv[0]).name] + sys.argv[1:])}")
+    if args.json is not None:
+        write_json(args.json, exp.name, args, ours, sb3)
+
+
+def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | None) -> None:
+    """The benchmark's figures as one JSON file (README's performance table comes from it)."""
+    from gnc_meta import io
+
+    cases = []
+    for r in ours:
+        per_update = r["rollout_s"] + r["update_s"]
+        cases.append({"case": r["name"], "env_steps_per_s": round(r["steps_per_s"], 1),
+                      "s_per_update": round(per_update, 4),
+                      "projected_30k_min": round(30_000 / r["episodes_per_update"] * per_update / 60, 2),
+                      "ratio_vs_sb3": round(r["steps_per_s"] / sb3["steps_per_s"], 2) if sb3 else None})
+    if sb3 is not None:
+        cases.append({"case": "sb3-recurrentppo", "env_steps_per_s": round(sb3["steps_per_s"], 1),
+                      "s_per_update": round(sb3["rollout_s"] + sb3["train_s"], 4), "projected_30k_min": None,
+                      "ratio_vs_sb3": 1.0})
+    io.write_json(path, {"benchmark": "training", "experiment": experiment, "updates": args.updates,
+                         "threads": args.threads, "loadavg_1_5_15": list(os.getloadavg()),
+                         "machine": machine_info(), "code": io.code_version(), "cases": cases})
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
