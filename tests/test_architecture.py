@@ -19,7 +19,8 @@ LAYERS = [
               "gnc_meta.altimeter_accuracy", "gnc_meta.rendering", "gnc_meta.report")),
     ("stages", ("gnc_meta.stages",)),
     ("plans", ("gnc_meta.plan", "gnc_meta.cluster")),
-    ("command line", ("gnc_meta.cli", "gnc_meta.cli_exp3", "gnc_meta.cli_exp6", "gnc_meta.cli_reproduce")),
+    ("command line", ("gnc_meta.cli", "gnc_meta.cli_exp3", "gnc_meta.cli_exp6", "gnc_meta.cli_reproduce",
+                      "gnc_meta.__main__")),
 ]
 
 
