@@ -15,7 +15,7 @@ from gnc_meta import experiments
 from gnc_meta.cli import RESULTS_DIR, app, console, err_console, positive, user_errors
 from gnc_meta.plan import format_duration
 
-STATE_STYLE = {"done": "green", "run": "yellow", "resume": "cyan", "redo": "magenta"}
+STATE_STYLE = {"done": "green", "run": "yellow", "resume": "cyan", "redo": "magenta"}  # plan.Planned.state
 
 
 @app.command()
@@ -35,6 +35,8 @@ def reproduce(
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Training budget of every training "
                                            "(default: each experiment's, the paper's)."),
     eval_episodes: int = typer.Option(10_000, "--eval-episodes", help="Test episodes per row (the paper: 10,000)."),
+    verify: bool = typer.Option(False, "--verify", help="Also re-run every done evaluation in a scratch directory "
+                                "and check that its summary comes out byte for byte as the one on disk."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan, with what is done and the estimated "
                                  "CPU time of the rest, and run nothing."),
     results_dir: Path = RESULTS_DIR,
@@ -58,7 +60,7 @@ def reproduce(
         from gnc_meta.guidance.catalog import parse_policy
 
         policy = [parse_policy(p).name for p in policy]
-    planned = plan.plan(names, seed_list, results_dir, episodes or 0, eval_episodes, policy)
+    planned = plan.plan(names, seed_list, results_dir, episodes or 0, eval_episodes, policy, verify)
     todo = [p for p in planned if p.todo]
     parallel = workers or (1 if address else None) or _cores()
     if dry_run or not todo:
@@ -84,6 +86,8 @@ def reproduce(
             err_console.print("interrupted: finished steps are kept and trainings checkpointed; "
                               "run the same command again to continue")
             raise typer.Exit(130) from None
+    if not console.is_terminal:
+        console.print()  # the view's last frame ends without a newline in a log
     failed = {sid: out for sid, out in outcome.items() if out != "done"}
     for sid, out in failed.items():
         err_console.print(f"[red]{sid}[/]: {out}", highlight=False)

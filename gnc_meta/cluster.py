@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from gnc_meta import experiments, plan, stages
+from gnc_meta import experiments, layout, plan, stages
 from gnc_meta.errors import UserError
 from gnc_meta.guidance.catalog import parse_policy
 
@@ -56,6 +56,10 @@ def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], No
                                      train_seed=step.seed, on_step=on_step)
         return {"state": "run", "success_rate": result.summary["success_rate"],
                 "wall_s": time.perf_counter() - start}
+    if step.kind == "verify":
+        report({"total": step.episodes, "done": 0})
+        return {"state": "verified", "note": verify_evaluation(step, results_dir),
+                "wall_s": time.perf_counter() - start}
     if step.kind == "tune":
         stages.tune_drdv(spec, plan.TUNE_EPISODES, plan.TUNE_LOW, plan.TUNE_HIGH, results_dir)
         return {"state": "run", "wall_s": time.perf_counter() - start}
@@ -64,6 +68,30 @@ def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], No
         stages.write_seed_spread(spec, results_dir)
         return {"state": "run", "wall_s": time.perf_counter() - start}
     raise ValueError(f"unknown step kind {step.kind!r}")
+
+
+def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
+    """Re-run a done evaluation in a scratch directory (with copies of the files it reads:
+    the policy, or DR/DV's tuning) and check its summary.json equals the one on disk."""
+    import shutil
+    import tempfile
+
+    spec, pid = experiments.get_variant(step.experiment), parse_policy(step.policy)
+    row = layout.seed_dir(results_dir, spec.name, pid.name, step.seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        scratch = Path(tmp)
+        copy = layout.seed_dir(scratch, spec.name, pid.name, step.seed)
+        copy.mkdir(parents=True)
+        if pid.learned:
+            shutil.copy2(row / layout.POLICY_FILE, copy / layout.POLICY_FILE)
+        elif layout.tuning_path(results_dir, spec.name).exists():
+            shutil.copy2(layout.tuning_path(results_dir, spec.name), layout.tuning_path(scratch, spec.name))
+        stages.evaluate_row(spec, pid, step.episodes, plan.TEST_SEED, scratch, train_seed=step.seed)
+        again = (copy / layout.SUMMARY_FILE).read_bytes()
+    if again != (row / layout.SUMMARY_FILE).read_bytes():
+        raise RuntimeError(f"re-evaluated, {row / layout.SUMMARY_FILE} came out different: the code or "
+                           "the machine no longer gives the committed numbers")
+    return "summary identical"
 
 
 def _ray():

@@ -11,6 +11,8 @@ A step is done when what it wrote was made from the inputs it would use now:
   learned row, the controller's configuration (tuned gravity included) for DR/DV.
 - tune: a tuning.json for the experiment.
 - table: a table_manifest.json naming exactly the summaries on disk, by sha256.
+- verify (with --verify): never done; it re-runs a done evaluation in a scratch directory
+  and checks that the summary comes out byte for byte as the one on disk.
 
 The code version is recorded in every manifest but is not an input here: a step is not
 redone because a commit changed something it does not use. After a change that does
@@ -36,7 +38,7 @@ DEFAULT_TRAIN_S_PER_EPISODE = 0.08  # when no committed training says better (a 
 DEFAULT_EVALUATE_S = 20.0
 TUNE_S, TABLE_S = 60.0, 1.0
 
-KINDS = ("tune", "train", "evaluate", "table")
+KINDS = ("tune", "train", "evaluate", "verify", "table")
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,7 @@ class Step:
     @property
     def id(self) -> str:
         parts = [self.kind, self.experiment] + ([self.policy] if self.policy else [])
-        return " ".join(parts) + (f" seed{self.seed}" if self.kind in ("train", "evaluate") else "")
+        return " ".join(parts) + (f" seed{self.seed}" if self.kind in ("train", "evaluate", "verify") else "")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -95,9 +97,10 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def steps_for(names: list[str], seeds: list[int], train_episodes: int = 0,
-              test_episodes: int = TEST_EPISODES, policies: list[str] | None = None) -> list[Step]:
+              test_episodes: int = TEST_EPISODES, policies: list[str] | None = None,
+              verify: bool = False) -> list[Step]:
     """Every step the tables of `names` need (only the rows in `policies`, when given),
-    dependencies before their dependents."""
+    dependencies before their dependents; with `verify`, a verify step after each evaluation."""
     steps: list[Step] = []
     for name in names:
         spec = experiments.get_variant(name)
@@ -111,29 +114,35 @@ def steps_for(names: list[str], seeds: list[int], train_episodes: int = 0,
             steps.append(tune)
         for policy in rows:
             pid = parse_policy(policy)
-            if not pid.learned:
-                evaluate = Step("evaluate", spec.name, policy, 0, test_episodes, (tune.id,) if tune else ())
+            for seed in seeds if pid.learned else [0]:
+                if pid.learned:
+                    train = Step("train", spec.name, policy, seed, train_episodes)
+                    steps.append(train)
+                    needs = (train.id,)
+                else:
+                    needs = (tune.id,) if tune else ()
+                evaluate = Step("evaluate", spec.name, policy, seed, test_episodes, needs)
                 steps.append(evaluate)
                 evaluations.append(evaluate.id)
-                continue
-            for seed in seeds:
-                train = Step("train", spec.name, policy, seed, train_episodes)
-                evaluate = Step("evaluate", spec.name, policy, seed, test_episodes, (train.id,))
-                steps += [train, evaluate]
-                evaluations.append(evaluate.id)
+                if verify:
+                    steps.append(Step("verify", spec.name, policy, seed, test_episodes, (evaluate.id,)))
         steps.append(Step("table", spec.name, needs=tuple(evaluations)))
     return steps
 
 
 def plan(names: list[str], seeds: list[int], results_dir: Path, train_episodes: int = 0,
-         test_episodes: int = TEST_EPISODES, policies: list[str] | None = None) -> list[Planned]:
+         test_episodes: int = TEST_EPISODES, policies: list[str] | None = None,
+         verify: bool = False) -> list[Planned]:
     """The steps with their state and estimated cost; a step whose input is redone is redone."""
-    steps = steps_for(names, seeds, train_episodes, test_episodes, policies)
+    steps = steps_for(names, seeds, train_episodes, test_episodes, policies, verify)
     costs = _training_costs(results_dir)
     planned: dict[str, Planned] = {}
     for step in steps:
-        upstream_todo = [planned[n].step.id for n in step.needs if planned[n].todo]
-        if upstream_todo and step.kind != "table":
+        upstream_todo = [planned[n].step.id for n in step.needs
+                         if planned[n].todo and planned[n].step.kind != "verify"]
+        if step.kind == "verify" and upstream_todo:
+            state, reason = "done", "nothing to compare: evaluated in this run"
+        elif upstream_todo and step.kind != "table":
             state, reason = "run", f"needs {upstream_todo[0]}"
         else:
             state, reason = CHECKS[step.kind](step, results_dir)
@@ -242,8 +251,13 @@ def _check_table(step: Step, results_dir: Path) -> tuple[str, str]:
     return "done", "up to date"
 
 
+def _check_verify(step: Step, results_dir: Path) -> tuple[str, str]:
+    return "run", "re-evaluate and compare with the summary on disk"
+
+
 CHECKS: dict[str, Callable[[Step, Path], tuple[str, str]]] = {
-    "train": _check_train, "evaluate": _check_evaluate, "tune": _check_tune, "table": _check_table}
+    "train": _check_train, "evaluate": _check_evaluate, "verify": _check_verify, "tune": _check_tune,
+    "table": _check_table}
 
 
 # ----- what a step should cost -------------------------------------------------
@@ -269,7 +283,7 @@ def _estimate(step: Step, state: str, results_dir: Path, costs: dict[tuple[str, 
         return TABLE_S
     if step.kind == "tune":
         return TUNE_S
-    if step.kind == "evaluate":
+    if step.kind in ("evaluate", "verify"):
         for seed in (step.seed, 0):  # this seed's last evaluation, else seed 0's
             manifest = layout.seed_dir(results_dir, step.experiment, step.policy, seed) / layout.MANIFEST_FILE
             try:

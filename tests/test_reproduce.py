@@ -29,8 +29,9 @@ TEST_EPISODES = 100
 
 
 def _only(planned, kind, policy=CHEAP, seed=0):
-    return next(p for p in planned if p.step.kind == kind and p.step.policy == (policy if kind in ("train", "evaluate")
-                                                                               else "") and p.step.seed == seed)
+    rows = kind in ("train", "evaluate", "verify")
+    return next(p for p in planned if p.step.kind == kind and p.step.policy == (policy if rows else "")
+                and p.step.seed == seed)
 
 
 def test_seeds_parse_and_reject():
@@ -101,6 +102,19 @@ def test_table_step_is_done_until_a_summary_changes(tmp_path):
     summary = layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE
     summary.write_text(summary.read_text() + " ")
     assert table_step().state == "redo"
+
+
+def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
+    planned = plan.plan([SMALL.name], [0], tmp_path, EPISODES, TEST_EPISODES, ["drdv"], verify=True)
+    cluster.execute_step(_only(planned, "evaluate", "drdv").step, tmp_path)
+    verify = _only(plan.plan([SMALL.name], [0], tmp_path, EPISODES, TEST_EPISODES, ["drdv"], verify=True),
+                   "verify", "drdv")
+    assert verify.state == "run"
+    assert cluster.execute_step(verify.step, tmp_path)["note"] == "summary identical"
+    summary = layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE
+    summary.write_text(summary.read_text().replace('"episodes": 100', '"episodes": 100 '))
+    with pytest.raises(RuntimeError, match="came out different"):
+        cluster.execute_step(verify.step, tmp_path)
 
 
 def test_committed_results_are_up_to_date():
