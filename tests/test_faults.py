@@ -245,9 +245,15 @@ def run_options():
 
 
 # Every value must be refused: a valid one would start a whole `run`.
-BAD_VALUES = {key: ["nan", "inf", "-inf", "-1"] + (["2", "1.5", "-0.01"] if key == "failure_prob" else
-                                                  ["0", "0.5"] if key.endswith("_factor") else ["0"])
-              for key in SIM_OPTIONS}
+def bad_values(key: str) -> list[str]:
+    """Values outside the option's own range (SimOption low/high)."""
+    option = SIM_OPTIONS[key]
+    below = [f"{option.low - 0.5:g}"] + ([] if option.low_inclusive else [f"{option.low:g}"])
+    above = [f"{option.high + 0.5:g}"] if option.high != float("inf") else []
+    return ["nan", "inf", "-inf", "-1"] + below + above
+
+
+BAD_VALUES = {key: bad_values(key) for key in SIM_OPTIONS}
 
 
 @pytest.mark.parametrize("command, key", list(run_options()))

@@ -59,6 +59,7 @@ ASTEROID = ExperimentSpec(
 
 EXP5 = ExperimentSpec(
     name="exp5",
+    options=("rotation", "srp"),
     description="Asteroid landing with unknown dynamics (rotation, SRP, asteroid mass drawn per episode)",
     sim=ASTEROID_SIM,
     policies=("drdv", "mlp", "gru1", "gru20", "gru60"),

@@ -51,6 +51,7 @@ EXP6_SIM = replace(
 
 EXP6 = ExperimentSpec(
     name="exp6",
+    options=("rotation", "srp"),  # beyond the paper: the authors trained with both off (REFERENCE)
     description="Asteroid landing from five Doppler LIDAR beams over the Bennu SPC v20 shape model (12.58 m)",
     sim=EXP6_SIM,
     policies=("mlp", "gru1", "gru20", "gru60"),

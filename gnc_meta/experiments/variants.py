@@ -52,6 +52,14 @@ def _with_isp(sim: LanderSpec, isp: float) -> LanderSpec:
     return replace(sim, vehicle=replace(sim.vehicle, isp_s=isp))
 
 
+def _with_asteroid(sim: LanderSpec, **boxes) -> LanderSpec:
+    return replace(sim, asteroid=replace(sim.asteroid, **boxes))
+
+
+def _symmetric(v: float):
+    return box(*[(-v, v)] * 3)
+
+
 _DIVISOR = "a finite divisor of the failed thrust, at least 1"  # a failed engine keeps 1 / factor of its thrust
 SIM_OPTIONS: dict[str, SimOption] = {
     "lateral_factor": SimOption(lambda sim, v: _with_failure(sim, lateral_factor=v), 1.0, True, math.inf, _DIVISOR,
@@ -64,6 +72,12 @@ SIM_OPTIONS: dict[str, SimOption] = {
                      "Specific impulse in s (paper: 225 / 6 = 37.5)."),
     "bias": SimOption(_with_bias, 0.0, False, math.inf, "a finite positive number",
                       "Half-width of the per-axis bias fractions p_r, p_v (paper: 0.1)."),
+    "rotation": SimOption(lambda sim, v: _with_asteroid(sim, rotation_radps=_symmetric(v)), 0.0, True, math.inf,
+                          "a finite number >= 0", "Half-width of the asteroid's per-axis rotation rate in rad/s "
+                          "(paper: 1e-3 in exp5, 1e-5 in exp6; 0: no rotation)."),
+    "srp": SimOption(lambda sim, v: _with_asteroid(sim, srp_mps2=_symmetric(v)), 0.0, True, math.inf,
+                     "a finite number >= 0", "Half-width of the per-axis solar radiation pressure acceleration in "
+                     "m/s^2 (paper: 1e-6; 0: none)."),
 }
 
 
