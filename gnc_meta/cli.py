@@ -422,20 +422,29 @@ MAX_TRAJECTORIES = 1000
 def plot(
     experiment: str = typer.Argument(..., help="Experiment whose policy to plot."),
     policy: Optional[str] = POLICY, steps: Optional[int] = STEPS,
-    trajectories: int = typer.Option(8, "--trajectories", help="Number of sampled test episodes to draw."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the sampled test episodes."),
+    trajectories: int = typer.Option(8, "--trajectories", help="Number of test episodes to draw (the first ones)."),
+    episode: Optional[List[int]] = typer.Option(
+        None, "--episode", help="Draw these test episodes instead (repeatable; the `episode` column of "
+        "episodes.csv.gz, e.g. the misses)."),
+    test_episodes: int = typer.Option(10_000, "--test-episodes", help="Size of the test set the episodes come from "
+                                      "(the evaluation's --episodes: the draws of a batch depend on its size)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the test episodes (the evaluation's --seed)."),
     results_dir: Path = RESULTS_DIR,
 ):
-    """Write the learning curves (PNG, like the paper's figures) and sampled closed-loop
-    trajectories of a policy to RESULTS_DIR/<experiment>/<policy>/."""
+    """Write the learning curves (PNG, like the paper's figures) and closed-loop trajectories of
+    some of a policy's test episodes to RESULTS_DIR/<experiment>/<policy>/."""
     from gnc_meta import evaluation, layout, plots
     from gnc_meta.controllers import load_controller
     from gnc_meta.io import read_csv
     from gnc_meta.learning.train import CURVE_COLUMNS
 
     positive("--trajectories", trajectories)
-    if trajectories > MAX_TRAJECTORIES:
-        raise UserError(f"--trajectories must be at most {MAX_TRAJECTORIES} (lines in one figure), got {trajectories}")
+    positive("--test-episodes", test_episodes)
+    picked = sorted(set(episode)) if episode else list(range(min(trajectories, test_episodes)))
+    if len(picked) > MAX_TRAJECTORIES:
+        raise UserError(f"at most {MAX_TRAJECTORIES} trajectories in one figure, got {len(picked)}")
+    if picked[0] < 0 or picked[-1] >= test_episodes:
+        raise UserError(f"--episode must be a test episode from 0 to {test_episodes - 1}, got {picked[0] if picked[0] < 0 else picked[-1]}")
     check_seed(seed)
     spec = get_experiment(experiment)
     pid = resolve_policy(policy, steps)
@@ -452,8 +461,10 @@ def plot(
         written.append(plots.save(plots.learning_curves(curve, f"{spec.name} {pid.label}"),
                                   out_dir / layout.CURVE_PLOT_FILE))
     controller = load_controller(spec, pid, results_dir)
-    traj = evaluation.trajectories(spec.sim, controller, trajectories, seed)
-    written.append(plots.save(plots.trajectories(traj, f"{spec.name} {pid.label}: {trajectories} test episodes"),
+    traj = evaluation.trajectories(spec.sim, controller, picked, seed, of=test_episodes)
+    which = (f"test episodes {', '.join(map(str, picked))}" if episode and len(picked) <= 6
+             else f"{len(picked)} test episodes")
+    written.append(plots.save(plots.trajectories(traj, f"{spec.name} {pid.label}: {which}"),
                               out_dir / layout.TRAJECTORY_PLOT_FILE))
     for path in written:
         console.print(f"wrote {path}")

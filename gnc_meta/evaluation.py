@@ -237,13 +237,23 @@ def load_summary(out_dir: Path) -> dict | None:
     return summary
 
 
-def trajectories(spec: LanderSpec, controller: Controller, episodes: int, seed: int) -> pd.DataFrame:
-    """States of a few test episodes at every navigation step (for plots): one row per
-    (episode, step) with t, r, v, thrust and mass. Same seed -> the same first
-    episodes as `run_episodes`."""
+def trajectories(spec: LanderSpec, controller: Controller, episodes: int | list[int], seed: int,
+                 of: int | None = None) -> pd.DataFrame:
+    """States of some test episodes at every navigation step (for plots): one row per
+    (episode, step) with t, r, v, thrust and mass. The episodes are those that
+    `run_episodes(spec, controller, of, seed)` runs (the draws of a batch depend on its size),
+    and `episodes` picks them: a count (the first ones) or a list of indices; `of` defaults
+    to just enough. Only the picked episodes are simulated."""
+    ids = list(range(episodes)) if isinstance(episodes, int) else sorted(set(episodes))
+    total = of or max(ids) + 1
+    if not ids or ids[0] < 0 or ids[-1] >= total:
+        raise ValueError(f"episode indices must be in [0, {total}), got {ids[:3]}...")
     generator = torch.Generator().manual_seed(seed)
-    sim = LanderSim(spec, episodes, generator)
-    state = controller.initial_state(episodes)
+    sim = LanderSim(spec, total, generator)
+    keep = torch.zeros(total, dtype=torch.bool)
+    keep[ids] = True
+    sim.remove(~keep)
+    state = controller.initial_state(len(ids))
     frames = []
 
     def record(thrust):
@@ -256,7 +266,7 @@ def trajectories(spec: LanderSpec, controller: Controller, episodes: int, seed: 
         frames.append(pd.DataFrame(data))
 
     with torch.no_grad():
-        record(torch.full((episodes, 3), float("nan"), dtype=torch.float64))
+        record(torch.full((len(ids), 3), float("nan"), dtype=torch.float64))
         while len(sim):
             action, state = controller.act(sim.observe(), state)
             out = sim.step(checked_action(controller, action))

@@ -66,3 +66,20 @@ def test_asteroid_episodes_record_rotation_and_mass():
 def test_asteroid_draws_are_refused_where_there_is_no_asteroid():
     with pytest.raises(ValueError, match="asteroid"):
         LanderEnv(experiments.get("mars").sim).reset(options={"initial_state": {"omega": [0.0, 0.0, 1e-4]}})
+
+
+def test_trajectories_are_the_test_episodes_they_name():
+    """`trajectories` of a few episodes of a test set end where run_episodes of the whole set
+    says those episodes end (the draws of a batch depend on its size)."""
+    from gnc_meta.evaluation import trajectories
+
+    exp = next(e for e in experiments.REGISTRY.values() if e.drdv is not None and e.sim.asteroid is None)
+    df, _ = run_episodes(exp.sim, DrdvController(exp.drdv), 64, seed=5)
+    picked = [3, 41, 63]
+    traj = trajectories(exp.sim, DrdvController(exp.drdv), picked, seed=5, of=64)
+    assert sorted(traj.episode.unique()) == picked
+    for i in picked:
+        last = traj[traj.episode == i].iloc[-1]
+        np.testing.assert_allclose([last.r_x, last.r_y, last.r_z], df.loc[i, ["r_f_x", "r_f_y", "r_f_z"]], rtol=1e-12)
+    with pytest.raises(ValueError):
+        trajectories(exp.sim, DrdvController(exp.drdv), [64], seed=5, of=64)
