@@ -29,7 +29,7 @@ def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], No
     import torch
 
     torch.set_num_threads(1)  # one task per core
-    report({"started": True, "pid": os.getpid()})
+    report({"started": True})
     spec = experiments.get_variant(step.experiment)
     start = time.perf_counter()
     if step.kind == "train":
@@ -173,14 +173,17 @@ def run(planned: list[plan.Planned], results_dir: Path, ray=None,
     finished = {p.step.id for p in planned if not p.todo}
     try:
         while todo or running:
+            progressed = False
             for sid, item in list(todo.items()):
                 failed_need = next((n for n in item.step.needs if outcome.get(n, "").startswith(("failed", "skipped"))), None)
                 if failed_need:
                     outcome[sid] = f"skipped: {failed_need} did not finish"
                     on_event(Event(sid, "failed", {"error": outcome[sid]}))
                     del todo[sid]
+                    progressed = True
                 elif all(n in finished for n in item.step.needs):
                     del todo[sid]
+                    progressed = True
                     if item.step.kind == "table":  # a second's work: here, not a task
                         on_event(Event(sid, "start", {}))
                         _finish(sid, _local(item.step, results_dir), outcome, finished, on_event)
@@ -188,7 +191,7 @@ def run(planned: list[plan.Planned], results_dir: Path, ray=None,
                         on_event(Event(sid, "queued", {}))
                         running[remote.remote(item.step.to_dict(), str(results_dir), board)] = sid
             if not running:
-                if todo:  # cannot happen with a plan from gnc_meta.plan: every need is a step of it
+                if todo and not progressed:  # cannot happen with a plan from gnc_meta.plan
                     raise RuntimeError(f"steps wait on steps not in the plan: {sorted(todo)}")
                 continue
             ready, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)

@@ -231,3 +231,19 @@ def test_killed_worker_is_retried_and_resumes_exactly(tmp_path):
     assert weights_a.keys() == weights_b.keys()
     assert all(torch.equal(weights_a[k], weights_b[k]) for k in weights_a)
     assert (layout.table_path(killed_dir, SMALL.name, layout.TABLE_CSV_FILE)).exists()
+
+
+def test_a_failed_step_skips_its_dependents_and_the_rest_go_on(tmp_path):
+    """An evaluation with no policy to load fails; the table that needs it is skipped, the
+    other evaluation runs."""
+    broken = plan.Step("evaluate", SMALL.name, CHEAP, 0, TEST_EPISODES)  # never trained
+    fine = plan.Step("evaluate", SMALL.name, "drdv", 0, TEST_EPISODES)
+    table = plan.Step("table", SMALL.name, needs=(broken.id, fine.id))
+    planned = [plan.Planned(s, "run", "test", 1.0) for s in (broken, fine, table)]
+    events = []
+    outcome = cluster.run(planned, tmp_path, cluster.start(None, 1), on_event=events.append)
+    assert outcome[fine.id] == "done"
+    assert outcome[broken.id].startswith("failed") and "train" in outcome[broken.id]
+    assert outcome[table.id] == f"skipped: {broken.id} did not finish"
+    assert (layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE).exists()
+    assert {e.kind for e in events if e.step == fine.id} >= {"queued", "start", "done"}
