@@ -143,13 +143,19 @@ def plan(names: list[str], seeds: list[int], results_dir: Path, train_episodes: 
         if step.kind == "verify" and upstream_todo:
             state, reason = "done", "nothing to compare: evaluated in this run"
         elif upstream_todo and step.kind != "table":
-            state, reason = "run", f"needs {upstream_todo[0]}"
+            state, reason = "run", _after(upstream_todo)
         else:
             state, reason = CHECKS[step.kind](step, results_dir)
             if upstream_todo:  # a table whose rows change is rewritten
-                state, reason = "run", f"needs {upstream_todo[0]}"
+                state, reason = "run", _after(upstream_todo)
         planned[step.id] = Planned(step, state, reason, _estimate(step, state, results_dir, costs))
     return list(planned.values())
+
+
+def _after(ids: list[str]) -> str:
+    """'after train', 'after 3 evaluations': why a step runs when something it needs does."""
+    kinds = sorted({sid.split()[0] for sid in ids})
+    return f"after {ids[0].split()[0]}" if len(ids) == 1 else f"after {len(ids)} steps ({', '.join(kinds)})"
 
 
 # ----- is a step done? ---------------------------------------------------------
