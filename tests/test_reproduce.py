@@ -160,6 +160,12 @@ def test_dry_run_lists_the_trainings_of_new_seeds(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+def test_ray_missing_is_one_clear_line(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed: import ray raises ImportError
+    with pytest.raises(UserError, match=r"pip install -e \".\[cluster\]\""):
+        cluster.start(None, 1)
+
+
 ray = pytest.importorskip("ray", reason="gnc-meta reproduce's Ray tests need pip install -e '.[cluster]'")
 
 
