@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table as RichTable
 
 import gnc_meta
-from gnc_meta import experiments
+from gnc_meta import experiments, plan  # plan: the test seed and tuning defaults, shared with reproduce
 from gnc_meta.errors import UserError
 
 app = typer.Typer(
@@ -330,7 +330,6 @@ def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controll
 TRAIN_EPISODES = typer.Option(None, "--episodes", help="Training budget in episodes (default: the paper's, 30,000).")
 SEED = typer.Option(0, "--seed", help="Training seed. Seed 0 is the table's row (RESULTS_DIR/<experiment>/<policy>/); "
                     "seed N >= 1 goes to .../<policy>/seed<N>/. Every seed is tested on the same test episodes.")
-TEST_SEED = 0  # the test episodes of `run`: the same for every training seed
 STEPS = typer.Option(None, "--steps", help="The GRU (meta-RL) policy whose recurrent layer is unrolled T steps in training (implies --policy gru).")
 POLICY = typer.Option(None, "--policy", help="mlp (the paper's RL), gru (with --steps) or drdv.")
 RESUME = typer.Option(False, "--resume", help="Continue an interrupted training from its last checkpoint.")
@@ -378,7 +377,7 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
     for row in rows:
         if row.learned:
             do_train(spec, row, episodes, seed, resume, restart, results_dir, threads)
-        do_evaluate(spec, row, eval_episodes, TEST_SEED, results_dir, train_seed=seed if row.learned else 0)
+        do_evaluate(spec, row, eval_episodes, plan.TEST_SEED, results_dir, train_seed=seed if row.learned else 0)
     stages.write_tables(spec, results_dir)
     print_tables(spec, results_dir)
 
@@ -490,9 +489,9 @@ def report(
 @user_errors
 def tune_drdv(
     experiment: str = typer.Argument(..., help="Experiment whose DR/DV nominal gravity to tune (exp5, asteroid)."),
-    episodes: int = typer.Option(1000, "--episodes", "-n", help="Tuning episodes per candidate value (a fixed set)."),
-    low: float = typer.Option(1e-4, "--low", help="Smallest nominal |g| tried [m/s^2]."),
-    high: float = typer.Option(0.1, "--high", help="Largest nominal |g| tried [m/s^2]."),
+    episodes: int = typer.Option(plan.TUNE_EPISODES, "--episodes", "-n", help="Tuning episodes per candidate value (a fixed set)."),
+    low: float = typer.Option(plan.TUNE_LOW, "--low", help="Smallest nominal |g| tried [m/s^2]."),
+    high: float = typer.Option(plan.TUNE_HIGH, "--high", help="Largest nominal |g| tried [m/s^2]."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Find the nominal gravity that DR/DV should use in its t_go equation (a log grid, then a

@@ -32,8 +32,8 @@ from gnc_meta.errors import UserError
 from gnc_meta.guidance.catalog import PolicyId, parse_policy
 
 TEST_EPISODES = 10_000  # the paper's test set per row
-TEST_SEED = 0  # the test episodes of every row and every training seed
-TUNE_EPISODES, TUNE_LOW, TUNE_HIGH = 1000, 1e-4, 0.1  # gnc-meta tune-drdv's defaults
+TEST_SEED = 0  # the test episodes of every row and every training seed (`run` and `reproduce`)
+TUNE_EPISODES, TUNE_LOW, TUNE_HIGH = 1000, 1e-4, 0.1  # gnc-meta tune-drdv's defaults (and reproduce's)
 DEFAULT_TRAIN_S_PER_EPISODE = 0.08  # when no committed training says better (a GRU-60 here)
 DEFAULT_EVALUATE_S = 20.0
 TUNE_S, TABLE_S = 60.0, 1.0
