@@ -54,6 +54,7 @@ import torch
 from gnc_meta import experiments, layout
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.guidance.networks import policy_sizes, value_sizes
+from gnc_meta.learning import compiled
 from gnc_meta.learning.ppo import PPO, collect, lander_factory
 from gnc_meta.layout import CURVE_FILE
 from gnc_meta.learning.train import config_for
@@ -85,16 +86,26 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int) -> dict:
     sim_gen = torch.Generator().manual_seed(seed)
     action_gen = torch.Generator().manual_seed(seed + 1_000_003)
 
+    # The rollout step `gnc-meta train` would use for the whole budget (gnc_meta.learning.compiled).
     t0 = time.perf_counter()
-    _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T)
+    step, mode = compiled.rollout_step(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, budget_updates)
+    compile_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T, step)
     ppo.scaler.update(raw)
     warmup_s = time.perf_counter() - t0
 
-    rollout_s, update_s, steps = [], [], []
+    rollout_s, eager_s, update_s, steps = [], [], [], []
     for _ in range(updates):
+        if mode != "eager":  # the reference: the same rollout, eager, on copies of the generators
+            gens = [torch.Generator().set_state(g.get_state()) for g in (sim_gen, action_gen)]
+            t0 = time.perf_counter()
+            collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, *gens, T)
+            eager_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
-                               sim_gen, action_gen, T)
+                               sim_gen, action_gen, T, step)
         ppo.scaler.update(raw)
         t1 = time.perf_counter()
         ppo.update(rollout)
@@ -108,10 +119,12 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int) -> dict:
         "name": policy_name, "label": LABELS.get(policy_name, policy_name), "updates": updates,
         "episodes_per_update": cfg.episodes_per_update, "budget_updates": budget_updates,
         "policy_params": n_params(ppo.policy), "value_params": n_params(ppo.value),
+        "rollout_mode": mode, "compile_s": compile_s,
+        "rollout_vs_eager": (sum(eager_s) / sum(rollout_s)) if eager_s else 1.0,
         "warmup_s": warmup_s, "rollout_s": sum(rollout_s) / updates, "update_s": sum(update_s) / updates,
         "total_s": per_update, "steps": sum(steps), "steps_per_update": sum(steps) / updates,
         "steps_per_s": sum(steps) / total, "rollout_steps_per_s": sum(steps) / sum(rollout_s),
-        "projection_s": budget_updates * per_update,
+        "projection_s": budget_updates * per_update + compile_s,
     }
 
 
@@ -354,7 +367,8 @@ def main(argv=None) -> None:
         r = bench_ours(exp, name, args.updates, args.seed)
         ours.append(r)
         print(f"  ours {r['label']:<7} warm-up {r['warmup_s']:.2f} s, {args.updates} updates: "
-              f"rollout {r['rollout_s']:.2f} s + update {r['update_s']:.2f} s per update, "
+              f"rollout {r['rollout_s']:.2f} s ({r['rollout_mode']}, {r['rollout_vs_eager']:.2f}x the eager "
+              f"rollout, compile + check {r['compile_s']:.1f} s) + update {r['update_s']:.2f} s per update, "
               f"{r['steps_per_update']:,.0f} env steps/update", flush=True)
     budget = ours[0]["budget_updates"] if ours else 1000
     eps = ours[0]["episodes_per_update"] if ours else 30
@@ -363,10 +377,11 @@ def main(argv=None) -> None:
           f"({eps} episodes per update, lockstep batched LanderSim)")
     rows = [[r["label"], f"{r['policy_params']:,}/{r['value_params']:,}", f"{r['steps_per_update']:,.0f}",
              f"{r['rollout_s']:.3f}", f"{r['update_s']:.3f}", f"{r['total_s']:.3f}",
-             f"{r['rollout_steps_per_s']:,.0f}", f"{r['steps_per_s']:,.0f}", hms(r["projection_s"])]
+             f"{r['rollout_vs_eager']:.2f}", f"{r['rollout_steps_per_s']:,.0f}", f"{r['steps_per_s']:,.0f}",
+             hms(r["projection_s"])]
             for r in ours]
     print(table(["policy", "params pi/v", "steps/upd", "rollout s", "update s", "total s",
-                 "rollout steps/s", "train steps/s", f"x{budget} upd"], rows))
+                 "rollout x eager", "rollout steps/s", "train steps/s", f"x{budget} upd"], rows))
     print(f"  projection = {budget} updates ({budget * eps:,} episodes, the paper's budget) x mean total s "
           "per update. Rough: episode lengths change as the policy learns (early updates here "
           "may be shorter or longer than late ones), and the PPO epochs stop early on KL.")
@@ -461,7 +476,8 @@ def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | 
     for r in ours:
         per_update = r["rollout_s"] + r["update_s"]
         cases.append({"case": r["name"], "env_steps_per_s": round(r["steps_per_s"], 1),
-                      "s_per_update": round(per_update, 4),
+                      "s_per_update": round(per_update, 4), "rollout": r["rollout_mode"],
+                      "rollout_vs_eager": round(r["rollout_vs_eager"], 2), "compile_s": round(r["compile_s"], 1),
                       "projected_30k_min": round(30_000 / r["episodes_per_update"] * per_update / 60, 2),
                       "ratio_vs_sb3": round(r["steps_per_s"] / sb3["steps_per_s"], 2) if sb3 else None})
     if sb3 is not None:

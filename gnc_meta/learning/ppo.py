@@ -117,13 +117,29 @@ def lander_factory(spec: LanderSpec, device: torch.device | str | None = None
     return lambda n, generator: LanderSim(spec, n, generator, device=device)
 
 
+def policy_step(sim, policy: PolicyNet, scaler: ObsScaler, h: torch.Tensor | None, noise: torch.Tensor,
+                std: torch.Tensor):
+    """One lockstep navigation step of a stochastic rollout: observe, scale, act with
+    `noise` (drawn by the caller, so the random stream is the same compiled or not),
+    step the simulator. The unit `collect` compiles (gnc_meta.learning.compiled)."""
+    raw = sim.observe().vector
+    x = scaler(raw)
+    mean, h = policy(x.unsqueeze(1), h)
+    mean = mean.squeeze(1)
+    action = mean + std * noise
+    out = sim.step(action)
+    return raw, x, h, action, policy.log_prob(mean, action), out
+
+
 def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: int,
-            sim_gen: torch.Generator, action_gen: torch.Generator, unroll: int) -> tuple[Rollout, torch.Tensor]:
+            sim_gen: torch.Generator, action_gen: torch.Generator, unroll: int,
+            step: Callable = policy_step) -> tuple[Rollout, torch.Tensor]:
     """Run `episodes` stochastic episodes in lockstep on make_sim(episodes, sim_gen)
     (a LanderSim, or anything with its observe / step / terminal_stats). Returns
     the rollout and the raw observations (M, obs_dim) of the running steps, for the scaler.
     Everything runs on the policy's device; the random draws come from the (CPU)
-    generators, so a seed gives the same rollout on every device.
+    generators, so a seed gives the same rollout on every device. `step` is
+    `policy_step` or its compiled form (gnc_meta.learning.compiled).
 
     With only a few dozen rows the cost of a step is per-operation overhead,
     not arithmetic, so finished rows keep stepping (masked out) instead of
@@ -133,6 +149,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
     recurrent = policy.trunk.recurrent
     h = torch.zeros(1, episodes, policy.trunk.hidden_size, device=device) if recurrent else None
     std = (0.5 * policy.log_var.detach()).exp()
+    act_dim = policy.log_var.shape[0]
     obs_l, raw_obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l, raw_l = [], [], [], [], [], [], [], [], []
     r_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
     v_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
@@ -140,21 +157,15 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
     alive = torch.ones(episodes, dtype=torch.bool, device=device)
     with torch.no_grad():
         while bool(alive.any()):
-            raw = sim.observe().vector
-            x = scaler(raw)
             if recurrent:
                 h_l.append(h[0])
-                mean, h = policy(x.unsqueeze(1), h)
-            else:
-                mean, _ = policy(x.unsqueeze(1))
-            mean = mean.squeeze(1)
-            action = mean + std * torch.randn(mean.shape, generator=action_gen).to(device)
-            out = sim.step(action)
+            noise = torch.randn((episodes, act_dim), generator=action_gen).to(device)
+            raw, x, h, action, logp, out = step(sim, policy, scaler, h, noise, std)
             raw_l.append(raw[alive])
             raw_obs_l.append(raw)
             obs_l.append(x)
             act_l.append(action)
-            logp_l.append(policy.log_prob(mean, action))
+            logp_l.append(logp)
             rs_l.append(out.reward_shaping.float())
             rt_l.append(out.reward_terminal.float())
             mask_l.append(alive.clone())

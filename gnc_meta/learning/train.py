@@ -31,6 +31,7 @@ from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.contract import PolicyContract, observation_record
 from gnc_meta.guidance.networks import save_policy
 from gnc_meta.layout import CHECKPOINT_FILE, CURVE_FILE, POLICY_FILE, TRAIN_MANIFEST_FILE
+from gnc_meta.learning import compiled
 from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.spec import upgrade_spec_json
@@ -179,6 +180,9 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
         curve, update, wall_before = existing["curve"], existing["update"], existing["wall_s"]
 
     T = cfg.unroll_steps if cfg.recurrent else 1
+    # Compiled or eager, chosen for this part of the training (gnc_meta.learning.compiled).
+    step, rollout_mode = compiled.rollout_step(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
+                                               cfg.updates - update)
     code = io.code_version()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
     last_save = time.monotonic()
@@ -203,14 +207,15 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
                 # Warm-up: one rollout of the initial policy fills the observation scaler.
                 # (A checkpoint at update 0 was saved after it: a resumed run skips it.)
                 whole = False
-                _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T)
+                _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T,
+                                 step)
                 ppo.scaler.update(raw)
                 whole = True
             while update < cfg.updates and not stop:
                 whole = False
                 t_update = time.perf_counter()
                 rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
-                                       sim_gen, action_gen, T)
+                                       sim_gen, action_gen, T, step)
                 ppo.scaler.update(raw)
                 stats = ppo.update(rollout)
                 update += 1
@@ -254,9 +259,9 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
     env_steps = int(frame["env_steps"].sum()) if len(frame) else 0
     manifest = io.manifest(
         "train", {**identity, "updates": update, "episodes": update * cfg.episodes_per_update,
-                  "env_steps": env_steps, "threads": torch.get_num_threads()},
+                  "env_steps": env_steps, "threads": torch.get_num_threads(), "rollout": rollout_mode},
         {"wall_s": round(wall, 1), "env_steps_per_s": round(env_steps / max(wall, 1e-9), 1)},
         {name: (out_dir / name).read_bytes() for name in (POLICY_FILE, CURVE_FILE)})
-    manifest["code"] = code  # the code that trained (a resumed training: that of its last part)
+    manifest["code"] = code  # the code that trained (a resumed training: that of its last part, as "rollout")
     io.write_json(out_dir / TRAIN_MANIFEST_FILE, manifest)
     return TrainResult(out_dir, update, update * cfg.episodes_per_update, wall, False, frame)

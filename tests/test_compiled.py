@@ -1,0 +1,90 @@
+"""The compiled rollout step (gnc_meta.learning.compiled): the same rollouts as the eager step to
+float tolerance, on every kind of simulator, and the eager step whenever it cannot be used."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gnc_meta import experiments
+from gnc_meta.learning import compiled
+from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory, policy_step
+from gnc_meta.sim.sensors import StateFeatures
+
+needs_compiler = pytest.mark.skipif(not compiled._compiler_found(), reason="no C++ compiler for torch.compile")
+
+
+def _agent(spec, recurrent: bool, seed: int = 0) -> PPO:
+    torch.manual_seed(seed)
+    return PPO(spec.training_sim.obs_dim, 3, TrainConfig(recurrent=recurrent, unroll_steps=20))
+
+
+def _one_of_each_dynamics():
+    """One experiment per kind of dynamics (Mars, asteroid): the compiled graphs differ.
+    Sensor observations (ray casts) are graph breaks, run eagerly inside the compiled step;
+    `rollout_step` checks every training's own step against the eager one before using it,
+    and compiling their long episodes here would add a minute to the suite."""
+    seen, chosen = set(), []
+    for spec in experiments.REGISTRY.values():
+        sim = spec.training_sim
+        kind = (sim.asteroid is not None, sim.pulsed is not None)
+        if kind not in seen and isinstance(sim.observation, StateFeatures):
+            seen.add(kind)
+            chosen.append(spec)
+    return chosen
+
+
+@needs_compiler
+@pytest.mark.parametrize("spec", _one_of_each_dynamics(), ids=lambda s: s.name)
+def test_compiled_rollout_agrees_with_eager(spec, monkeypatch):
+    """Same episode lengths, observations within float tolerance, before and after an update
+    (the compiled graph must read the current weights and scaler, not a copy)."""
+    monkeypatch.setenv(compiled.ENV_VAR, "1")
+    ppo = _agent(spec, recurrent=True)
+    make_sim = lander_factory(spec.training_sim)
+    step, mode = compiled.rollout_step(make_sim, ppo.policy, ppo.scaler, 6, updates=1)
+    assert mode == "compiled" and step is not policy_step
+    for it in range(2):
+        runs = [collect(make_sim, ppo.policy, ppo.scaler, 6, torch.Generator().manual_seed(it),
+                        torch.Generator().manual_seed(7), 20, fn) for fn in (policy_step, step)]
+        (eager, raw_e), (comp, raw_c) = runs
+        assert torch.equal(eager.mask, comp.mask)
+        scale = raw_e.abs().amax(0).clamp_min(1.0)
+        assert float(((raw_e - raw_c).abs() / scale).max()) < 1e-5
+        assert float((eager.logp - comp.logp).abs().max()) < 1e-3
+        ppo.scaler.update(raw_e)
+        ppo.update(eager)  # changes the weights the next comparison runs with
+
+
+def test_short_trainings_stay_eager(monkeypatch):
+    monkeypatch.delenv(compiled.ENV_VAR, raising=False)
+    assert not compiled.wanted(compiled.COMPILE_MIN_UPDATES - 1)
+    monkeypatch.setenv(compiled.ENV_VAR, "0")
+    assert not compiled.wanted(10 * compiled.COMPILE_MIN_UPDATES)
+    monkeypatch.setenv(compiled.ENV_VAR, "1")
+    assert compiled.wanted(1)
+
+
+def _spec():
+    return next(iter(experiments.REGISTRY.values()))
+
+
+@pytest.mark.parametrize("failure", ["compile", "disagree"])
+def test_falls_back_to_eager_with_one_warning(failure, monkeypatch):
+    monkeypatch.setenv(compiled.ENV_VAR, "1")
+    spec = _spec()
+    ppo = _agent(spec, recurrent=False)
+
+    def broken_compile():
+        raise RuntimeError("no working C++ compiler")
+
+    def wrong_step(sim, policy, scaler, h, noise, std):  # a "miscompile": the action is off
+        return policy_step(sim, policy, scaler, h, noise + 1.0, std)
+
+    if failure == "compile":
+        monkeypatch.setattr(compiled, "_compiled_step", broken_compile)
+    else:
+        monkeypatch.setattr(compiled, "_compiled_step", lambda: wrong_step)
+    with pytest.warns(RuntimeWarning, match="eager step"):
+        step, mode = compiled.rollout_step(lander_factory(spec.training_sim), ppo.policy, ppo.scaler, 4, updates=500)
+    assert mode == "eager" and step is policy_step
