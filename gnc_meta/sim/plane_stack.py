@@ -13,25 +13,26 @@ exp3 evaluation gives the same numbers. Without numba the torch path is used.
 
 from __future__ import annotations
 
+import functools
+import importlib.util
+
 import numpy as np
 import torch
 
-try:  # numba is a dependency; a machine without it keeps the pure-torch path
-    import numba
-except ImportError:  # pragma: no cover
-    numba = None
-
-
 def available() -> bool:
-    return numba is not None
+    """numba is a dependency; a machine without it keeps the pure-torch path."""
+    return importlib.util.find_spec("numba") is not None
 
 
-if numba is not None:
+@functools.cache
+def _kernel():
+    # Imported on first use: numba takes about 0.4 s to import, and only exp3 needs it.
+    import numba
 
     # Serial on purpose: a parallel numba loop leaves its OpenMP threads spinning after each
     # call, which made torch's own element-wise ops 10x slower beside another job (measured).
     @numba.njit(cache=True, nogil=True)
-    def _best_planes(ax, bx, ay, by, flat, nx, planes, lo, step, out):  # pragma: no cover (compiled)
+    def best_planes(ax, bx, ay, by, flat, nx, planes, lo, step, out):  # pragma: no cover (compiled)
         for r in range(ax.shape[0]):
             best, best_err = 0, np.float32(np.inf)
             for j in range(planes):
@@ -46,6 +47,8 @@ if numba is not None:
                     best, best_err = j, err
             out[r] = best
 
+    return best_planes
+
 
 def best_planes(ax: torch.Tensor, bx: torch.Tensor, ay: torch.Tensor, by: torch.Tensor, flat: torch.Tensor,
                 nx: int, planes: int, lo: float, step: float) -> torch.Tensor:
@@ -53,6 +56,6 @@ def best_planes(ax: torch.Tensor, bx: torch.Tensor, ay: torch.Tensor, by: torch.
     a + j b of its meeting points (R,) and the flat float32 elevations; every meeting
     point must lie inside the map."""
     out = np.empty(ax.shape[0], dtype=np.int64)
-    _best_planes(*(c.contiguous().numpy() for c in (ax, bx, ay, by, flat)), int(nx), int(planes),
+    _kernel()(*(c.contiguous().numpy() for c in (ax, bx, ay, by, flat)), int(nx), int(planes),
                  np.float32(lo), np.float32(step), out)
     return torch.from_numpy(out)
