@@ -200,7 +200,7 @@ def save(result: Evaluation, out_dir: Path, config: dict) -> None:
     summary, which marks a row as evaluated, goes last), holding the directory's lock."""
     io.ensure_dir(out_dir)
     # gzip.compress stores no file name or time, so the same episodes give the same bytes.
-    csv_text = result.episodes.to_csv(index=False, float_format="%.6g")
+    csv_text = io.csv_text(result.episodes, float_format="%.6g")
     episodes_gz = gzip.compress(csv_text.encode(), mtime=0)
     summary_text = io.json_text(result.summary).encode()
     timing = {

@@ -545,3 +545,18 @@ def test_run_has_one_subcommand_per_experiment_with_its_options():
     for name, spec in experiments.REGISTRY.items():
         physics = {k for k in commands[name].callback.__signature__.parameters if k in SIM_OPTIONS}
         assert physics == set(spec.options), name
+
+
+def test_csv_text_is_pandas_text():
+    """episodes.csv.gz is written by io.csv_text: the same bytes pandas writes, for every
+    column type an evaluation has and for the values that format specially."""
+    frame = pd.DataFrame({
+        "episode": np.arange(7), "big": np.array([0, -1, 2**62, 5, 6, 7, 8], dtype=np.int64),
+        "x": [0.1, -0.0, float("nan"), float("inf"), -float("inf"), 1e-17, 123456789.0],
+        "outcome": ["landed", "timeout", "diverged", "landed", "glideslope", "landed", "landed"],
+        "success": [True, False, True, False, True, True, False],
+    })
+    assert io.csv_text(frame) == frame.to_csv(index=False, float_format="%.6g")
+    quoted = frame.assign(outcome=['a,b', 'say "x"', "c", "d", "e", "f", "g"])
+    assert io.csv_text(quoted) == quoted.to_csv(index=False, float_format="%.6g")
+    assert io.csv_text(frame.iloc[:0]) == frame.iloc[:0].to_csv(index=False, float_format="%.6g")
