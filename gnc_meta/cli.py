@@ -265,6 +265,7 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     import torch
 
     from gnc_meta import stages
+    from gnc_meta.learning import compiled
     from gnc_meta.learning.train import config_for
 
     if episodes is not None:
@@ -280,7 +281,9 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
         board = TensorBoardLog(run_dir(tensorboard, spec.name, pid.name, seed))
     start = time.perf_counter()
     with _train_progress(cfg.updates) as bar:
-        task = bar.add_task(f"train {spec.name} {pid.name}", total=cfg.updates, episodes=0, rate=0.0, info="")
+        # Until the first update, say what the wait is for (gnc_meta.learning.compiled).
+        first = "compiling the rollout step (torch.compile, once)..." if compiled.wanted(cfg.updates) else ""
+        task = bar.add_task(f"train {spec.name} {pid.name}", total=cfg.updates, episodes=0, rate=0.0, info=first)
 
         def on_update(row):
             elapsed = time.perf_counter() - start

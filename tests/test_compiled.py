@@ -1,5 +1,5 @@
 """The compiled rollout step (gnc_meta.learning.compiled): the same rollouts as the eager step to
-float tolerance, on every kind of simulator, and the eager step whenever it cannot be used."""
+float tolerance, and the eager step whenever it cannot be used."""
 
 from __future__ import annotations
 
@@ -19,23 +19,17 @@ def _agent(spec, recurrent: bool, seed: int = 0) -> PPO:
     return PPO(spec.training_sim.obs_dim, 3, TrainConfig(recurrent=recurrent, unroll_steps=20))
 
 
-def _one_of_each_dynamics():
-    """One experiment per kind of dynamics (Mars, asteroid): the compiled graphs differ.
-    Sensor observations (ray casts) are graph breaks, run eagerly inside the compiled step;
-    `rollout_step` checks every training's own step against the eager one before using it,
-    and compiling their long episodes here would add a minute to the suite."""
-    seen, chosen = set(), []
-    for spec in experiments.REGISTRY.values():
-        sim = spec.training_sim
-        kind = (sim.asteroid is not None, sim.pulsed is not None)
-        if kind not in seen and isinstance(sim.observation, StateFeatures):
-            seen.add(kind)
-            chosen.append(spec)
-    return chosen
+def _first_state_observed():
+    """The registry's first experiment that observes its state. One compile costs 10 to 20 s of
+    the suite; the other dynamics and the sensors compile other graphs, and `rollout_step`
+    checks each training's own compiled step against the eager one before it uses it (the
+    fallback tests below), so one experiment here tests the mechanism."""
+    return [next(spec for spec in experiments.REGISTRY.values()
+                 if isinstance(spec.training_sim.observation, StateFeatures))]
 
 
 @needs_compiler
-@pytest.mark.parametrize("spec", _one_of_each_dynamics(), ids=lambda s: s.name)
+@pytest.mark.parametrize("spec", _first_state_observed(), ids=lambda s: s.name)
 def test_compiled_rollout_agrees_with_eager(spec, monkeypatch):
     """Same episode lengths, observations within float tolerance, before and after an update
     (the compiled graph must read the current weights and scaler, not a copy)."""
