@@ -75,13 +75,19 @@ def obs_dim_of(spec) -> int:
     return int(dim) if dim is not None else int(LanderSim.obs_dim)
 
 
-def bench_ours(exp, policy_name: str, updates: int, seed: int) -> dict:
+def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path | None = None) -> dict:
+    """`trained_dir`: start from that finished training's checkpoint (its results directory),
+    so that episodes are as long as late in a real training (about 8,900 env steps an update
+    in exp1, against about 3,100 for a fresh policy)."""
     pid = parse_policy(policy_name)
     cfg = config_for(pid, None, exp)  # exactly what `gnc-meta train --policy <name>` trains
     budget_updates = cfg.updates  # paper: 30,000 episodes / 30 = 1000
     T = cfg.unroll_steps if cfg.recurrent else 1
     torch.manual_seed(seed)  # network initialisation
     ppo = PPO(obs_dim_of(exp.training_sim), LanderSim.act_dim, cfg)
+    if trained_dir is not None:
+        ppo.load_state_dict(torch.load(layout.row_dir(trained_dir, exp.name, policy_name) / layout.CHECKPOINT_FILE,
+                                       weights_only=False)["ppo"])
     make_sim = lander_factory(exp.training_sim)
     sim_gen = torch.Generator().manual_seed(seed)
     action_gen = torch.Generator().manual_seed(seed + 1_000_003)
@@ -342,6 +348,8 @@ def main(argv=None) -> None:
                         help=f"comma-separated policies of ours (default {','.join(POLICIES)})")
     parser.add_argument("--results-dir", type=Path, default=Path("results"),
                         help="where real trainings' learning curves are looked for (default results)")
+    parser.add_argument("--trained", action="store_true",
+                        help="start each policy from its finished training in --results-dir (late-training episode lengths)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None, metavar="PATH",
                         help="also write the figures as JSON: per case env_steps_per_s, s_per_update, "
@@ -364,7 +372,7 @@ def main(argv=None) -> None:
     # (1) ours
     ours = []
     for name in policies:
-        r = bench_ours(exp, name, args.updates, args.seed)
+        r = bench_ours(exp, name, args.updates, args.seed, args.results_dir if args.trained else None)
         ours.append(r)
         print(f"  ours {r['label']:<7} warm-up {r['warmup_s']:.2f} s, {args.updates} updates: "
               f"rollout {r['rollout_s']:.2f} s ({r['rollout_mode']}, {r['rollout_vs_eager']:.2f}x the eager "
