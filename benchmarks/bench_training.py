@@ -39,6 +39,7 @@ Run on an otherwise idle machine for figures to quote: the load average is print
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import os
 import platform
@@ -57,7 +58,7 @@ from gnc_meta.guidance.networks import policy_sizes, value_sizes
 from gnc_meta.learning import compiled
 from gnc_meta.learning.ppo import PPO, collect, lander_factory
 from gnc_meta.layout import CURVE_FILE
-from gnc_meta.learning.train import config_for
+from gnc_meta.learning.train import concurrent_update, config_for
 from gnc_meta.sim.lander import LanderSim
 
 POLICIES = ("mlp", "gru1", "gru20", "gru60")
@@ -102,7 +103,8 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
     ppo.scaler.update(raw)
     warmup_s = time.perf_counter() - t0
 
-    rollout_s, eager_s, update_s, steps = [], [], [], []
+    concurrent = concurrent_update()  # as `gnc-meta train` decides
+    rollout_s, eager_s, update_s, sequential_s, steps = [], [], [], [], []
     for _ in range(updates):
         if mode != "eager":  # the reference: the same rollout, eager, on copies of the generators
             gens = [torch.Generator().set_state(g.get_state()) for g in (sim_gen, action_gen)]
@@ -113,11 +115,16 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
         rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
                                sim_gen, action_gen, T, step)
         ppo.scaler.update(raw)
+        rollout_s.append(time.perf_counter() - t0)
+        if concurrent:  # the reference: the same update in one thread, on a copy of the agent
+            reference = copy.deepcopy(ppo)
+            t1 = time.perf_counter()
+            reference.update(rollout, concurrent=False)
+            sequential_s.append(time.perf_counter() - t1)
+            del reference
         t1 = time.perf_counter()
-        ppo.update(rollout)
-        t2 = time.perf_counter()
-        rollout_s.append(t1 - t0)
-        update_s.append(t2 - t1)
+        ppo.update(rollout, concurrent=concurrent)
+        update_s.append(time.perf_counter() - t1)
         steps.append(rollout.steps)
     total = sum(rollout_s) + sum(update_s)
     per_update = total / updates
@@ -125,7 +132,8 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
         "name": policy_name, "label": LABELS.get(policy_name, policy_name), "updates": updates,
         "episodes_per_update": cfg.episodes_per_update, "budget_updates": budget_updates,
         "policy_params": n_params(ppo.policy), "value_params": n_params(ppo.value),
-        "rollout_mode": mode, "compile_s": compile_s,
+        "rollout_mode": mode, "compile_s": compile_s, "concurrent_update": concurrent,
+        "update_vs_sequential": (sum(sequential_s) / sum(update_s)) if sequential_s else 1.0,
         "rollout_vs_eager": (sum(eager_s) / sum(rollout_s)) if eager_s else 1.0,
         "warmup_s": warmup_s, "rollout_s": sum(rollout_s) / updates, "update_s": sum(update_s) / updates,
         "total_s": per_update, "steps": sum(steps), "steps_per_update": sum(steps) / updates,
@@ -376,7 +384,8 @@ def main(argv=None) -> None:
         ours.append(r)
         print(f"  ours {r['label']:<7} warm-up {r['warmup_s']:.2f} s, {args.updates} updates: "
               f"rollout {r['rollout_s']:.2f} s ({r['rollout_mode']}, {r['rollout_vs_eager']:.2f}x the eager "
-              f"rollout, compile + check {r['compile_s']:.1f} s) + update {r['update_s']:.2f} s per update, "
+              f"rollout, compile + check {r['compile_s']:.1f} s) + update {r['update_s']:.2f} s per update "
+              f"({'concurrent' if r['concurrent_update'] else 'one thread'}, {r['update_vs_sequential']:.2f}x one thread), "
               f"{r['steps_per_update']:,.0f} env steps/update", flush=True)
     budget = ours[0]["budget_updates"] if ours else 1000
     eps = ours[0]["episodes_per_update"] if ours else 30
@@ -486,6 +495,7 @@ def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | 
         cases.append({"case": r["name"], "env_steps_per_s": round(r["steps_per_s"], 1),
                       "s_per_update": round(per_update, 4), "rollout": r["rollout_mode"],
                       "rollout_vs_eager": round(r["rollout_vs_eager"], 2), "compile_s": round(r["compile_s"], 1),
+                      "update_vs_sequential": round(r["update_vs_sequential"], 2),
                       "projected_30k_min": round(30_000 / r["episodes_per_update"] * per_update / 60, 2),
                       "ratio_vs_sb3": round(r["steps_per_s"] / sb3["steps_per_s"], 2) if sb3 else None})
     if sb3 is not None:

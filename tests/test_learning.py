@@ -300,3 +300,39 @@ def test_config_for_gives_every_policy_the_authors_log_variance_rate():
     assert (mlp.recurrent, mlp.log_var_lr_scale) == (False, math.floor(10 * h3 / 48))
     assert replace(gru, recurrent=False, unroll_steps=1) == mlp
     assert config_for(parse_policy("gru20"), None, spec, log_var_lr_scale=2.0).log_var_lr_scale == 2.0
+
+
+@pytest.mark.parametrize("recurrent", [False, True], ids=["mlp", "gru"])
+def test_concurrent_update_is_bit_identical(recurrent):
+    """The value epochs in a second thread (train.concurrent_update) change nothing but the time."""
+    spec = next(iter(experiments.REGISTRY.values()))
+    make_sim = ppo.lander_factory(spec.training_sim)
+    cfg = TrainConfig(recurrent=recurrent, unroll_steps=5, policy_epochs=4, value_epochs=4)
+    agents = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        agents.append(PPO(spec.training_sim.obs_dim, 3, cfg))
+    rollout, raw = collect(make_sim, agents[0].policy, agents[0].scaler, 4,
+                           torch.Generator().manual_seed(1), torch.Generator().manual_seed(2), 5)
+    for agent in agents:
+        agent.scaler.update(raw)
+    stats = [agent.update(rollout, concurrent=flag) for agent, flag in zip(agents, (False, True))]
+    assert stats[0] == stats[1]
+    for net in ("policy", "value"):
+        a, b = (agent.state_dict()[net] for agent in agents)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_concurrent_update_reraises_the_value_threads_error(monkeypatch):
+    spec = next(iter(experiments.REGISTRY.values()))
+    torch.manual_seed(0)
+    agent = PPO(spec.training_sim.obs_dim, 3, TrainConfig(recurrent=False, policy_epochs=1, value_epochs=1))
+    rollout, _ = collect(ppo.lander_factory(spec.training_sim), agent.policy, agent.scaler, 2,
+                         torch.Generator().manual_seed(1), torch.Generator().manual_seed(2), 1)
+
+    def broken(data, v_old):
+        raise FloatingPointError("value epochs failed")
+
+    monkeypatch.setattr(agent, "_value_epochs", broken)
+    with pytest.raises(FloatingPointError, match="value epochs failed"):
+        agent.update(rollout, concurrent=True)

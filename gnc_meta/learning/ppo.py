@@ -9,6 +9,7 @@ a mask of the steps each episode actually took.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -321,23 +322,60 @@ class PPO:
         h_before = torch.cat([torch.zeros_like(hs[:, :1]), hs[:, :-1]], dim=1)
         return h_before.transpose(0, 1)  # (L, E, H)
 
-    def update(self, rollout: Rollout) -> UpdateStats:
+    def update(self, rollout: Rollout, concurrent: bool = False) -> UpdateStats:
+        """One PPO update. `concurrent`: run the value epochs in a second thread beside the
+        policy epochs. They share nothing, so the result is bit-identical; it is faster only
+        when a core is free (`train.concurrent_update`)."""
         cfg = self.cfg
         if cfg.rescale_before_update:
             obs = self.scaler(rollout.raw_obs) * rollout.mask.unsqueeze(-1)
             rollout = replace(rollout, obs=obs.to(rollout.obs.device))
         data = self._chunks(rollout)
-        h_v = data.h_v
         mask, n = data.mask, data.mask.sum()
 
         with torch.no_grad():
-            v_old, _ = self.value(data.obs, h_v)
+            v_old, _ = self.value(data.obs, data.h_v)
         adv = data.target - v_old
         a_mean = (adv * mask).sum() / n
         a_std = (((adv - a_mean) ** 2 * mask).sum() / n).sqrt()
         adv = (adv - a_mean) / (a_std + 1e-6)
 
-        # Policy: clipped surrogate, early stop on KL.
+        if concurrent:
+            value_result: list = []
+            threads = torch.get_num_threads()
+
+            def value_thread():
+                # A new thread starts with OpenMP's default thread count (every core); its
+                # spinning pool would then slow the next rollout. Use the caller's.
+                torch.set_num_threads(threads)
+                try:
+                    value_result.append(self._value_epochs(data, v_old))
+                except BaseException as err:  # re-raised in the caller's thread
+                    value_result.append(err)
+
+            worker = threading.Thread(target=value_thread, name="ppo-value-epochs", daemon=True)
+            worker.start()
+            kl, epochs = self._policy_epochs(data, adv)
+            worker.join()
+            if isinstance(value_result[0], BaseException):
+                raise value_result[0]
+            value_loss = value_result[0]
+        else:
+            kl, epochs = self._policy_epochs(data, adv)
+            value_loss = self._value_epochs(data, v_old)
+
+        target = data.target
+        t_mean = (target * mask).sum() / n
+        t_var = (((target - t_mean) ** 2) * mask).sum() / n
+        r = target - v_old
+        r_var = (((r - (r * mask).sum() / n) ** 2) * mask).sum() / n
+        explained = float(1.0 - r_var / t_var.clamp_min(1e-12))
+        return UpdateStats(kl, self.servo.clip, self.servo.lr_multiplier, epochs, value_loss, explained)
+
+    def _policy_epochs(self, data: Chunks, adv: torch.Tensor) -> tuple[float, int]:
+        """Clipped surrogate, early stop on KL, then the clip servo. Returns (KL, epochs run)."""
+        cfg = self.cfg
+        mask, n = data.mask, data.mask.sum()
         for group in self.policy_opt.param_groups:
             group["lr"] = self.base_policy_lr * self.servo.lr_multiplier * group["lr_scale"]
         eps = self.servo.clip
@@ -360,12 +398,15 @@ class PPO:
             self.policy_opt.step()
             epochs = epoch + 1
         self.servo.update(kl)
+        return kl, epochs
 
-        # Value function: clipped squared error to the discounted returns.
-        target = data.target
+    def _value_epochs(self, data: Chunks, v_old: torch.Tensor) -> float:
+        """Clipped squared error to the discounted returns. Returns the last epoch's loss."""
+        cfg = self.cfg
+        mask, n, target = data.mask, data.mask.sum(), data.target
         value_loss = 0.0
         for _ in range(cfg.value_epochs):
-            v, _ = self.value(data.obs, h_v)
+            v, _ = self.value(data.obs, data.h_v)
             v_clipped = v_old + (v - v_old).clamp(-cfg.value_clip, cfg.value_clip)
             err = torch.maximum((v - target) ** 2, (v_clipped - target) ** 2)
             loss = (err * mask).sum() / n
@@ -374,12 +415,7 @@ class PPO:
             torch.nn.utils.clip_grad_norm_(self.value.parameters(), cfg.grad_norm_clip)
             self.value_opt.step()
             value_loss = float(loss.detach())
-        t_mean = (target * mask).sum() / n
-        t_var = (((target - t_mean) ** 2) * mask).sum() / n
-        r = target - v_old
-        r_var = (((r - (r * mask).sum() / n) ** 2) * mask).sum() / n
-        explained = float(1.0 - r_var / t_var.clamp_min(1e-12))
-        return UpdateStats(kl, self.servo.clip, self.servo.lr_multiplier, epochs, value_loss, explained)
+        return value_loss
 
     def state_dict(self) -> dict:
         return {"policy": self.policy.state_dict(), "value": self.value.state_dict(),

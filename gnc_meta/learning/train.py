@@ -14,6 +14,7 @@ Files under results/<experiment>/<policy>/:
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import threading
 import time
@@ -130,6 +131,16 @@ def _stop_between_updates() -> Iterator[list[int]]:
                 signal.signal(sig, handler)
 
 
+def concurrent_update() -> bool:
+    """Whether PPO.update should run its value epochs in a second thread: when the process may
+    use two cores. The result is bit-identical either way; the update was 1.4x faster here with
+    both cores already busy with other trainings (benchmarks/bench_training.py prints it)."""
+    try:
+        return len(os.sched_getaffinity(0)) >= 2
+    except AttributeError:  # no sched_getaffinity (macOS)
+        return (os.cpu_count() or 1) >= 2
+
+
 def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, results_dir: Path,
           resume: bool = False, restart: bool = False,
           on_update: Callable[[dict], None] | None = None) -> TrainResult:
@@ -183,6 +194,7 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
     # Compiled or eager, chosen for this part of the training (gnc_meta.learning.compiled).
     step, rollout_mode = compiled.rollout_step(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
                                                cfg.updates - update)
+    concurrent = concurrent_update()
     code = io.code_version()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
     last_save = time.monotonic()
@@ -217,7 +229,7 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
                 rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
                                        sim_gen, action_gen, T, step)
                 ppo.scaler.update(raw)
-                stats = ppo.update(rollout)
+                stats = ppo.update(rollout, concurrent=concurrent)
                 update += 1
                 r_f, v_f = rollout.stats.r_f, rollout.stats.v_f
                 ret = (rollout.reward_shaping + rollout.reward_terminal).sum(0)
@@ -259,7 +271,8 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
     env_steps = int(frame["env_steps"].sum()) if len(frame) else 0
     manifest = io.manifest(
         "train", {**identity, "updates": update, "episodes": update * cfg.episodes_per_update,
-                  "env_steps": env_steps, "threads": torch.get_num_threads(), "rollout": rollout_mode},
+                  "env_steps": env_steps, "threads": torch.get_num_threads(), "rollout": rollout_mode,
+                  "concurrent_update": concurrent},
         {"wall_s": round(wall, 1), "env_steps_per_s": round(env_steps / max(wall, 1e-9), 1)},
         {name: (out_dir / name).read_bytes() for name in (POLICY_FILE, CURVE_FILE)})
     manifest["code"] = code  # the code that trained (a resumed training: that of its last part, as "rollout")
