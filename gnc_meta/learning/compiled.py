@@ -52,6 +52,9 @@ def _compiled_step() -> Callable:
         # The simulator's data-dependent branches (any landed row?) are graph breaks by design;
         # dynamo would print a warning for each.
         torch._logging.set_logs(dynamo=logging.ERROR)
+        # Each experiment (and policy shape) compiles its own graph; a Ray worker of `reproduce`
+        # trains many rows in one process, past dynamo's default of 8 per function.
+        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
         _compiled = torch.compile(policy_step, dynamic=False)
     return _compiled
 
