@@ -353,7 +353,9 @@ def train_command(
     results_dir: Path = RESULTS_DIR,
 ):
     """Train one policy (no evaluation). Checkpoints go to RESULTS_DIR/<experiment>/<policy>/
-    (training seed N >= 1: RESULTS_DIR/<experiment>/<policy>/seed<N>/)."""
+    (training seed N >= 1: RESULTS_DIR/<experiment>/<policy>/seed<N>/). Trainings of 100 updates
+    or more compile their rollout step with torch.compile first (5 to 35 s; GNC_META_COMPILE=0:
+    never)."""
     spec = get_experiment(experiment)
     pid = resolve_policy(policy, steps)
     if pid is None:
