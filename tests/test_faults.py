@@ -121,11 +121,11 @@ def test_interruptions_at_any_point_resume_bit_for_bit(tmp_path, monkeypatch, re
     real_update = PPO.update
     calls = []
 
-    def update_with_ctrl_c(self, rollout):
+    def update_with_ctrl_c(self, rollout, **options):
         calls.append(1)
         if len(calls) == 7:
             os.kill(os.getpid(), signal.SIGINT)
-        return real_update(self, rollout)
+        return real_update(self, rollout, **options)
 
     monkeypatch.setattr(PPO, "update", update_with_ctrl_c)
     with pytest.raises(KeyboardInterrupt):
