@@ -58,7 +58,7 @@ from gnc_meta.guidance.networks import policy_sizes, value_sizes
 from gnc_meta.learning import compiled
 from gnc_meta.learning.ppo import PPO, collect, lander_factory
 from gnc_meta.layout import CURVE_FILE
-from gnc_meta.learning.train import concurrent_update, config_for
+from gnc_meta.learning.train import concurrent_update, config_for, load_checkpoint
 from gnc_meta.sim.lander import LanderSim
 
 POLICIES = ("mlp", "gru1", "gru20", "gru60")
@@ -87,8 +87,8 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
     torch.manual_seed(seed)  # network initialisation
     ppo = PPO(obs_dim_of(exp.training_sim), LanderSim.act_dim, cfg)
     if trained_dir is not None:
-        ppo.load_state_dict(torch.load(layout.row_dir(trained_dir, exp.name, policy_name) / layout.CHECKPOINT_FILE,
-                                       weights_only=False)["ppo"])
+        ppo.load_state_dict(load_checkpoint(layout.row_dir(trained_dir, exp.name, policy_name)
+                                            / layout.CHECKPOINT_FILE)["ppo"])
     make_sim = lander_factory(exp.training_sim)
     sim_gen = torch.Generator().manual_seed(seed)
     action_gen = torch.Generator().manual_seed(seed + 1_000_003)
@@ -101,6 +101,9 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
     t0 = time.perf_counter()
     _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T, step)
     ppo.scaler.update(raw)
+    if mode != "eager":  # dynamo compiles the code after each graph break when first reached: finish that here
+        collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
+                *[torch.Generator().set_state(g.get_state()) for g in (sim_gen, action_gen)], T, step)
     warmup_s = time.perf_counter() - t0
 
     concurrent = concurrent_update()  # as `gnc-meta train` decides

@@ -155,6 +155,8 @@ def csv_text(frame: pd.DataFrame, float_format: str = "%.6g") -> str:
     other column types) go through pandas."""
     import numpy as np
 
+    if any(_CSV_SPECIAL.search(str(name)) for name in frame.columns):
+        return frame.to_csv(index=False, float_format=float_format)
     columns = []
     for name in frame.columns:
         values = frame[name].to_numpy()
@@ -170,8 +172,6 @@ def csv_text(frame: pd.DataFrame, float_format: str = "%.6g") -> str:
         else:
             return frame.to_csv(index=False, float_format=float_format)
         columns.append(text)
-    if any(_CSV_SPECIAL.search(str(name)) for name in frame.columns):
-        return frame.to_csv(index=False, float_format=float_format)
     lines = [",".join(map(str, frame.columns))] + list(map(",".join, zip(*columns)))
     return "\n".join(lines) + "\n"
 

@@ -68,7 +68,7 @@ def wanted(updates: int) -> bool:
 
 
 def _agree(a: torch.Tensor, b: torch.Tensor) -> bool:
-    if a.dtype == torch.bool or not a.is_floating_point():
+    if not a.is_floating_point():
         return bool(torch.equal(a, b))
     return bool(torch.allclose(a, b, rtol=CHECK_RTOL, atol=CHECK_RTOL))
 

@@ -275,6 +275,6 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
                   "concurrent_update": concurrent},
         {"wall_s": round(wall, 1), "env_steps_per_s": round(env_steps / max(wall, 1e-9), 1)},
         {name: (out_dir / name).read_bytes() for name in (POLICY_FILE, CURVE_FILE)})
-    manifest["code"] = code  # the code that trained (a resumed training: that of its last part, as "rollout")
+    manifest["code"] = code  # the code that trained (a resumed training: its last part's, as for "rollout")
     io.write_json(out_dir / TRAIN_MANIFEST_FILE, manifest)
     return TrainResult(out_dir, update, update * cfg.episodes_per_update, wall, False, frame)
