@@ -33,16 +33,22 @@ def _kernel():
     # call, which made torch's own element-wise ops 10x slower beside another job (measured).
     @numba.njit(cache=True, nogil=True)
     def best_planes(ax, bx, ay, by, flat, nx, planes, lo, step, out):  # pragma: no cover (compiled)
+        # Two passes per ray: the post indices first (no loads, so LLVM vectorises the loop),
+        # then the gathers and the running best. 2.2x faster than one fused loop (measured on
+        # 570,000 rays of an exp3 evaluation), with the same arithmetic.
+        post = np.empty(planes, dtype=np.int32)
         for r in range(ax.shape[0]):
-            best, best_err = 0, np.float32(np.inf)
+            a_x, b_x = np.float64(ax[r]), np.float64(bx[r])
+            a_y, b_y = np.float64(ay[r]), np.float64(by[r])
             for j in range(planes):
-                fj = np.float32(j)
                 # a + b j rounded once to float32, as torch.addcmul's fused multiply-add does (a
                 # float32 product is exact in float64); rounding twice differs in 5 % of points.
-                ix = np.rint(np.float32(np.float64(ax[r]) + np.float64(bx[r]) * np.float64(j)))
-                iy = np.rint(np.float32(np.float64(ay[r]) + np.float64(by[r]) * np.float64(j)))
-                post = np.int32(iy * np.float32(nx) + ix)
-                err = abs(flat[post] - (lo + step * fj))
+                ix = np.rint(np.float32(a_x + b_x * np.float64(j)))
+                iy = np.rint(np.float32(a_y + b_y * np.float64(j)))
+                post[j] = np.int32(iy * np.float32(nx) + ix)
+            best, best_err = 0, np.float32(np.inf)
+            for j in range(planes):
+                err = abs(flat[post[j]] - (lo + step * np.float32(j)))
                 if err < best_err:  # strict: the first (lowest) plane wins a tie, as argmin
                     best, best_err = j, err
             out[r] = best
