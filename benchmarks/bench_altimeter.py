@@ -5,7 +5,7 @@
 Casts the four radar beams of `--episodes` landers drawn from the experiment's initial
 conditions (the widest footprints of an episode, from 2300 to 2400 m) with
 (a) the paper's fast plane-stack model (381 planes, 1 m apart) and (b) the exact ray cast
-of the bilinear surface (ray marching + bisection); prints rays/s of each and the fast
+of the bilinear surface (cell by cell, analytic); prints rays/s of each and the fast
 model's error against the exact one on those beams (mean / std / max |error|, share > 10 m).
 """
 

@@ -19,9 +19,26 @@ F64 = torch.float64
 POSTING = 5.0
 
 
-def surface(elevation, model="exact", target=(0.0, 0.0, 0.0), posting=POSTING):
+# the exact model's two paths: the numba kernel (the default) and the torch march
+EXACT_PATHS = [pytest.param(True, id="kernel", marks=pytest.mark.skipif(not plane_stack.available(),
+                                                                         reason="numba is not installed")),
+               pytest.param(False, id="march")]
+
+
+def surface(elevation, model="exact", target=(0.0, 0.0, 0.0), posting=POSTING, use_kernel=True):
     terrain = TerrainMap(np.asarray(elevation, np.float32), posting, (0.0, 0.0), "test")
-    return HeightFieldSurface(HeightField("unused.npz", "0" * 64, target_m=target, model=model), terrain=terrain)
+    s = HeightFieldSurface(HeightField("unused.npz", "0" * 64, target_m=target, model=model), terrain=terrain)
+    s.use_kernel = s.use_kernel and use_kernel
+    return s
+
+
+def hills(seed=3):
+    """Random Gaussian hills with 2 m noise on the 1 km test grid (rough: ties, grazes)."""
+    X, Y = grid()
+    rng = np.random.default_rng(seed)
+    z = sum(rng.uniform(20, 80) * np.exp(-((X - cx) ** 2 + (Y - cy) ** 2) / (2 * rng.uniform(40, 150) ** 2))
+            for cx, cy in rng.uniform(0, 1000, (12, 2)))
+    return np.round(z + rng.normal(0, 2, X.shape), 1)
 
 
 def grid(n=201, posting=POSTING):
@@ -43,10 +60,11 @@ def random_rays(n, k, seed, low=(200.0, 200.0, 400.0), high=(800.0, 800.0, 900.0
     return origins, d
 
 
-def test_exact_ray_cast_of_a_tilted_plane_matches_the_analytic_range():
+@pytest.mark.parametrize("use_kernel", EXACT_PATHS)
+def test_exact_ray_cast_of_a_tilted_plane_matches_the_analytic_range(use_kernel):
     X, Y = grid()
     a, b, c = 0.12, -0.07, 150.0  # z = a x + b y + c: bilinear interpolation is exact on a plane
-    s = surface(a * X + b * Y + c)
+    s = surface(a * X + b * Y + c, use_kernel=use_kernel)
     o, d = random_rays(64, 4, seed=1)
     ranges, hit = s.ray_cast(o, d)
     # o_z + t d_z = a (o_x + t d_x) + b (o_y + t d_y) + c
@@ -58,10 +76,11 @@ def test_exact_ray_cast_of_a_tilted_plane_matches_the_analytic_range():
     np.testing.assert_allclose(ranges[hit].numpy(), t[hit].numpy(), rtol=0, atol=1e-4)  # float32 posts
 
 
-def test_exact_ray_cast_finds_the_first_of_two_crossings():
+@pytest.mark.parametrize("use_kernel", EXACT_PATHS)
+def test_exact_ray_cast_finds_the_first_of_two_crossings(use_kernel):
     X, Y = grid()
     z = np.where(X < 500.0, 100.0, 300.0).astype(np.float64)  # a 200 m step (a wall) at x = 500 m
-    s = surface(z)
+    s = surface(z, use_kernel=use_kernel)
     o = torch.tensor([[300.0, 500.0, 400.0]], dtype=F64)
     d = unit(torch.tensor([[[1.0, 0.0, -0.5]]], dtype=F64))  # reaches z = 300 before z = 100
     ranges, hit = s.ray_cast(o, d)
@@ -70,9 +89,10 @@ def test_exact_ray_cast_finds_the_first_of_two_crossings():
     assert bool(hit[0, 0]) and 495.0 <= x_hit <= 500.0
 
 
-def test_exact_misses_off_the_map_and_upwards():
+@pytest.mark.parametrize("use_kernel", EXACT_PATHS)
+def test_exact_misses_off_the_map_and_upwards(use_kernel):
     X, Y = grid()
-    s = surface(0.0 * X + 100.0)
+    s = surface(0.0 * X + 100.0, use_kernel=use_kernel)
     o = torch.tensor([[500.0, 500.0, 400.0]], dtype=F64)
     d = unit(torch.tensor([[[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [1.0, 0.0, -0.1], [0.0, 0.0, -1.0]]], dtype=F64))
     ranges, hit = s.ray_cast(o, d)
@@ -80,9 +100,10 @@ def test_exact_misses_off_the_map_and_upwards():
     assert math.isinf(float(ranges[0, 0])) and float(ranges[0, 3]) == pytest.approx(300.0, abs=1e-9)
 
 
-def test_exact_origin_under_the_surface_reads_zero():
+@pytest.mark.parametrize("use_kernel", EXACT_PATHS)
+def test_exact_origin_under_the_surface_reads_zero(use_kernel):
     X, Y = grid()
-    s = surface(0.0 * X + 100.0)
+    s = surface(0.0 * X + 100.0, use_kernel=use_kernel)
     ranges, hit = s.ray_cast(torch.tensor([[500.0, 500.0, 50.0]], dtype=F64),
                              torch.tensor([[[0.0, 0.0, -1.0]]], dtype=F64))
     assert bool(hit[0, 0]) and float(ranges[0, 0]) == 0.0
@@ -177,11 +198,7 @@ def test_spec_refuses_an_unknown_model():
 def test_compiled_plane_stack_picks_the_same_plane_as_the_torch_path():
     """The numba kernel and the (rays, planes) tensor path agree range for range on rough
     terrain (random hills, so ties and nearby planes occur), including the map's edges."""
-    X, Y = grid()
-    rng = np.random.default_rng(3)
-    hills = sum(rng.uniform(20, 80) * np.exp(-((X - cx) ** 2 + (Y - cy) ** 2) / (2 * rng.uniform(40, 150) ** 2))
-                for cx, cy in rng.uniform(0, 1000, (12, 2)))
-    fast = surface(np.round(hills + rng.normal(0, 2, X.shape), 1), model="fast")
+    fast = surface(hills(), model="fast")
     origins, d = random_rays(3000, 4, seed=5, low=(-100.0, -100.0, 150.0), high=(1100.0, 1100.0, 900.0))
     results = []
     for use_kernel in (True, False):
@@ -191,3 +208,30 @@ def test_compiled_plane_stack_picks_the_same_plane_as_the_torch_path():
     assert torch.equal(hit_kernel, hit_torch)
     assert torch.equal(r_kernel, r_torch)
     assert hit_kernel.any() and (r_kernel[hit_kernel] > 0).any()
+
+
+@pytest.mark.skipif(not plane_stack.available(), reason="numba is not installed")
+def test_exact_kernel_finds_the_marchs_crossings_or_earlier_ones_on_the_surface():
+    """The cell-by-cell kernel and the torch march agree on rough terrain to 1e-6 m, except
+    where the march steps over a grazed ridge: there the kernel's crossing is earlier, and
+    every kernel crossing lies on the bilinear surface."""
+    z = hills()
+    kernel, march = surface(z), surface(z, use_kernel=False)
+    origins, d = random_rays(3000, 4, seed=5, low=(-100.0, -100.0, 30.0), high=(1100.0, 1100.0, 900.0),
+                             max_tilt_deg=80.0)
+    (r_k, hit_k), (r_m, hit_m) = kernel.ray_cast(origins, d), march.ray_cast(origins, d)
+    assert 2000 < int(hit_k.sum()) < 12000  # hits and misses (off the map) both occur
+    assert torch.equal(hit_k | hit_m, hit_k)  # the kernel misses nothing the march hits
+    both = hit_k & hit_m
+    diff = (r_k - r_m)[both]
+    assert (diff <= 1e-6).all()  # never later
+    assert (diff.abs() <= 1e-6).float().mean() > 0.99  # grazes are rare (0.2 % of these low, tilted rays)
+    p = origins[:, None, :] + r_k[..., None] * d
+    # crossings past the entry (a ray entering the map through its side under the ground, or
+    # starting under it, reads the entry: the march's first sample, range t_a or 0)
+    t_a, _ = kernel.segment(origins[:, None, :].expand_as(d).reshape(-1, 3), d.reshape(-1, 3))
+    rows = hit_k & (r_k > t_a.reshape(r_k.shape) + 1e-9)
+    assert int(rows.sum()) > 0.9 * int(hit_k.sum())
+    flat = kernel.elevations("cpu")
+    surface_z = kernel.height(flat, p[..., 0][rows], p[..., 1][rows])
+    np.testing.assert_allclose(p[..., 2][rows].numpy(), surface_z.numpy(), rtol=0, atol=1e-6)

@@ -10,10 +10,12 @@ The simulator's frame is target-centred; the DTM frame puts the target at `targe
   clipped to [0, max_range_m]. If a meeting point falls outside the map, the range to
   the middle plane; a beam parallel to the planes misses (10,000 m, Doppler 0). On a
   tie the lowest plane wins (numpy's and torch's argmin take the first).
-* "exact": a ray cast of the bilinear surface through the posts: ray marching in steps
-  of `EXACT_STEP_POSTINGS` postings (horizontally) through the band of elevations,
-  then bisection of the first step that crosses the surface. A ray that leaves the map
-  without crossing misses. (A ray grazing a ridge by less than one step can miss it.)
+* "exact": a ray cast of the bilinear surface through the posts. With numba, each ray walks
+  the cells it crosses and meets each cell's patch analytically (sim/bilinear_cast.py).
+  Without it, ray marching in steps of `EXACT_STEP_POSTINGS` postings (horizontally) through
+  the band of elevations, then bisection of the first step that crosses the surface (a ray
+  grazing a ridge by less than one step can miss it there). A ray that leaves the map
+  without crossing misses.
 
 Both are batched over every ray (no Python loop per episode or beam); rays are
 processed in chunks of about CHUNK_ELEMENTS samples to bound memory.
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 
 import torch
 
-from gnc_meta.sim import plane_stack
+from gnc_meta.sim import bilinear_cast, plane_stack
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, read_terrain
 
 CHUNK_ELEMENTS = 1 << 18  # ray x plane (or ray x sample) elements per chunk (~1 MB arrays)
@@ -74,7 +76,7 @@ class HeightFieldSurface:
         self.planes = int(round((math.ceil(self.z_max / step) * step - self.plane_lo) / step)) + 1
         self.plane_mid = self.plane_lo + step * (self.planes - 1) / 2
         self._flat = {}  # (device, dtype) -> flat elevations
-        self.use_kernel = plane_stack.available()  # False: the torch path (tests compare the two)
+        self.use_kernel = plane_stack.available()  # False: the torch paths (tests compare them with the kernels)
 
     def elevations(self, device, dtype=torch.float64) -> torch.Tensor:
         """The elevations as a flat (ny * nx,) tensor [m], row-major (post [i, j] at i * nx + j)."""
@@ -191,6 +193,12 @@ class HeightFieldSurface:
         t_b = torch.where(hit, torch.full_like(t_b, -math.inf), t_b)
         live = torch.nonzero(t_a <= t_b).squeeze(-1)
         if live.numel() == 0:
+            return ranges, hit
+        if self.use_kernel and o.device.type == "cpu":  # cell by cell, analytic: 40x faster (sim/bilinear_cast.py)
+            r_live, hit_live = bilinear_cast.first_crossings(o[live], d[live], t_a[live], t_b[live], flat,
+                                                             self.nx, self.ny, self.x0, self.y0, self.posting)
+            ranges[live] = r_live.to(ranges.dtype)
+            hit[live] = hit_live
             return ranges, hit
         horizontal = d[live, :2].norm(dim=-1)
         samples = ((t_b[live] - t_a[live]) * horizontal / (EXACT_STEP_POSTINGS * self.posting)).ceil()
