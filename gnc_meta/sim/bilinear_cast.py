@@ -7,6 +7,7 @@ The torch path marches every ray in samples a quarter of a posting apart and bis
 bracket: about 25,000 rays/s, which made a training with the exact altimeter (30 landers, 120
 rays a step) spend 15 ms a step in it. This kernel is 40x faster on 40,000 rays and agrees with
 the march to 1e-6 m wherever the march does not skip a crossing (tests/test_heightfield.py).
+Whether numba is there is `plane_stack.available()`, for both kernels.
 """
 
 from __future__ import annotations
@@ -15,8 +16,6 @@ import functools
 
 import numpy as np
 import torch
-
-from gnc_meta.sim.plane_stack import available  # noqa: F401 (one test of numba for both kernels)
 
 
 @functools.cache
