@@ -302,6 +302,9 @@ def _estimate(step: Step, state: str, results_dir: Path, costs: dict[tuple[str, 
     same_policy = [c for (_, policy), c in costs.items() if policy == step.policy]
     per_episode = own or (statistics.median(same_policy) if same_policy else DEFAULT_TRAIN_S_PER_EPISODE)
     episodes = step.episodes or experiments.get_variant(step.experiment).train_episodes
+    if state == "resume":  # only the updates after the checkpoint are left
+        _, _, saved = training_state(step, results_dir)
+        episodes *= max(0.0, 1.0 - saved["update"] / train_config(step).updates)
     return per_episode * episodes
 
 

@@ -84,6 +84,9 @@ def test_an_interrupted_training_is_planned_as_resume_and_resumes(tmp_path):
         stages.train_row(SMALL, parse_policy(CHEAP), 0, tmp_path, EPISODES, on_update=stop)
     step = _only(plan.plan([SMALL.name], [0], tmp_path, EPISODES, TEST_EPISODES), "train")
     assert (step.state, step.reason) == ("resume", "checkpoint at update 1")
+    fresh = _only(plan.plan([SMALL.name], [0], tmp_path / "fresh", EPISODES, TEST_EPISODES), "train")
+    updates = plan.train_config(step.step).updates
+    assert step.estimate_s == pytest.approx(fresh.estimate_s * (updates - 1) / updates)  # what is left
     assert cluster.execute_step(step.step, tmp_path)["note"] == "resumed from update 1"
     assert _only(plan.plan([SMALL.name], [0], tmp_path, EPISODES, TEST_EPISODES), "train").state == "done"
 
