@@ -26,10 +26,12 @@ def parse_value(text: str):
     lowered = text.lower()
     if lowered in ("true", "false"):
         return lowered == "true"
-    try:
-        return int(text)  # integer fields (episodes_per_update, unroll_steps) stay integers
-    except ValueError:
-        return float(text)
+    for kind in (int, float):  # integer fields (episodes_per_update, unroll_steps) stay integers
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text  # a named choice (gru_init=per_gate)
 
 
 def main() -> None:

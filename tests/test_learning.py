@@ -336,3 +336,20 @@ def test_concurrent_update_reraises_the_value_threads_error(monkeypatch):
     monkeypatch.setattr(agent, "_value_epochs", broken)
     with pytest.raises(FloatingPointError, match="value epochs failed"):
         agent.update(rollout, concurrent=True)
+
+
+@pytest.mark.parametrize("gru_init, fan_out", [("stacked", 3), ("per_gate", 1)])
+def test_gru_init_draws_xavier_normal_over_the_stack_or_each_gate(gru_init, fan_out):
+    torch.manual_seed(0)
+    layer = PolicyNet(50, 3, recurrent=True, gru_init=gru_init).trunk.l2  # input 500, hidden 122
+    H = layer.hidden_size
+    for w in (layer.weight_ih_l0, layer.weight_hh_l0):
+        expected = math.sqrt(2.0 / (w.shape[1] + fan_out * H))
+        for gate in w.detach().chunk(3, dim=0):
+            assert float(gate.std()) == pytest.approx(expected, rel=0.05)
+    assert float(layer.bias_ih_l0.abs().max()) == 0.0
+
+
+def test_unknown_gru_init_is_rejected():
+    with pytest.raises(ValueError, match="gru_init"):
+        PolicyNet(5, 3, recurrent=True, gru_init="orthogonal")

@@ -57,10 +57,23 @@ class ObsScaler(nn.Module):
         return scaled.float()
 
 
-def _init(module: nn.Module) -> None:
+GRU_INITS = ("stacked", "per_gate")
+
+
+def _init(module: nn.Module, gru_init: str = "stacked") -> None:
+    """Xavier-normal weights, zero biases. A GRU's weight_ih / weight_hh stack its three gates'
+    (H, in) matrices: "stacked" draws over the (3H, in) stack (fan_out 3H), "per_gate" over
+    each gate's block, as a GRU written gate by gate would (std 1.37 to 1.41 times larger
+    for the paper's sizes)."""
+    if gru_init not in GRU_INITS:
+        raise ValueError(f"gru_init must be one of {GRU_INITS}, got {gru_init!r}")
     for name, p in module.named_parameters():
         if p.dim() >= 2:
-            nn.init.xavier_normal_(p)
+            if gru_init == "per_gate" and name.endswith(("weight_ih_l0", "weight_hh_l0")):
+                for gate in p.data.chunk(3, dim=0):
+                    nn.init.xavier_normal_(gate)
+            else:
+                nn.init.xavier_normal_(p)
         elif "log_var" not in name:
             nn.init.zeros_(p)
 
@@ -105,11 +118,12 @@ def value_sizes(obs_dim: int) -> tuple[int, int, int, int, int]:
 class PolicyNet(nn.Module):
     """Gaussian policy: mean from the trunk, diagonal log-variance a free parameter."""
 
-    def __init__(self, obs_dim: int, act_dim: int, recurrent: bool, log_var_init: float = -1.0):
+    def __init__(self, obs_dim: int, act_dim: int, recurrent: bool, log_var_init: float = -1.0,
+                 gru_init: str = "stacked"):
         super().__init__()
         self.trunk = Trunk(policy_sizes(obs_dim, act_dim), recurrent)
         self.log_var = nn.Parameter(torch.full((act_dim,), float(log_var_init)))
-        _init(self)
+        _init(self, gru_init)
 
     def forward(self, x, h=None):
         return self.trunk(x, h)
@@ -121,10 +135,10 @@ class PolicyNet(nn.Module):
 
 
 class ValueNet(nn.Module):
-    def __init__(self, obs_dim: int, recurrent: bool):
+    def __init__(self, obs_dim: int, recurrent: bool, gru_init: str = "stacked"):
         super().__init__()
         self.trunk = Trunk(value_sizes(obs_dim), recurrent)
-        _init(self)
+        _init(self, gru_init)
 
     def forward(self, x, h=None):
         y, h = self.trunk(x, h)

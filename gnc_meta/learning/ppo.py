@@ -71,6 +71,10 @@ class TrainConfig:
     just updated, with the old log-probabilities recomputed on them (the authors' code, per
     issue 9). Tried on exp1 GRU-20 at the full budget: no measurable effect (docs/findings.md),
     so off. False: fit on the observations as the policy saw them."""
+    gru_init: str = "stacked"
+    """Xavier-normal draw of the GRU weights: over nn.GRU's stacked (3H, in) matrices, or
+    "per_gate" (each gate's (H, in) block; guidance/networks.py). The paper says only
+    Xavier-normal; tried on exp1 (docs/findings.md)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
@@ -286,8 +290,8 @@ class PPO:
     def __init__(self, obs_dim: int, act_dim: int, cfg: TrainConfig, device: torch.device | str | None = None):
         self.cfg = cfg
         # Built on the CPU (the same initial weights for a seed everywhere), then moved.
-        self.policy = PolicyNet(obs_dim, act_dim, cfg.recurrent, cfg.log_var_init).to(device)
-        self.value = ValueNet(obs_dim, cfg.recurrent).to(device)
+        self.policy = PolicyNet(obs_dim, act_dim, cfg.recurrent, cfg.log_var_init, cfg.gru_init).to(device)
+        self.value = ValueNet(obs_dim, cfg.recurrent, cfg.gru_init).to(device)
         self.scaler = ObsScaler(obs_dim).to(device)
         self.base_policy_lr = cfg.policy_lr / math.sqrt(self.policy.trunk.hidden_size)
         self.policy_opt = torch.optim.Adam([
