@@ -3,6 +3,9 @@ float tolerance, and the eager step whenever it cannot be used."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 import torch
 
@@ -82,3 +85,18 @@ def test_falls_back_to_eager_with_one_warning(failure, monkeypatch):
     with pytest.warns(RuntimeWarning, match="eager step"):
         step, mode = compiled.rollout_step(lander_factory(spec.training_sim), ppo.policy, ppo.scaler, 4, updates=500)
     assert mode == "eager" and step is policy_step
+
+
+def test_cli_import_leaves_dynamo_unloaded_and_ray_casts_are_marked_once():
+    code = "import sys, gnc_meta.cli; print('torch._dynamo' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"  # dynamo costs 1 to 2 s of every command's start
+
+    from gnc_meta.sim.heightfield import HeightFieldSurface
+    from gnc_meta.sim.mesh import MeshCaster
+
+    compiled._keep_ray_casts_eager()
+    marked = [cls.ray_cast for cls in (HeightFieldSurface, MeshCaster)]
+    compiled._keep_ray_casts_eager()
+    assert all(getattr(fn, "_gnc_meta_eager", False) for fn in marked)
+    assert [cls.ray_cast for cls in (HeightFieldSurface, MeshCaster)] == marked  # not wrapped twice

@@ -46,9 +46,24 @@ def _compiler_found() -> bool:
     return any(shutil.which(c) for c in (os.environ.get("CXX", ""), "g++", "c++", "clang++") if c)
 
 
+def _keep_ray_casts_eager() -> None:
+    """Run the surfaces' ray casts eagerly inside the compiled step: their data-dependent
+    shapes and the numba / Embree calls would cut them into many small graphs, slower than
+    running them as they are. Marked here rather than by a decorator on the methods, because
+    torch.compiler.disable imports dynamo, 1 to 2 s of every command's start."""
+    from gnc_meta.sim.heightfield import HeightFieldSurface
+    from gnc_meta.sim.mesh import MeshCaster
+
+    for cls in (HeightFieldSurface, MeshCaster):
+        if not getattr(cls.ray_cast, "_gnc_meta_eager", False):
+            cls.ray_cast = torch.compiler.disable(cls.ray_cast)
+            cls.ray_cast._gnc_meta_eager = True
+
+
 def _compiled_step() -> Callable:
     global _compiled
     if _compiled is None:
+        _keep_ray_casts_eager()
         # The simulator's data-dependent branches (any landed row?) are graph breaks by design;
         # dynamo would print a warning for each.
         torch._logging.set_logs(dynamo=logging.ERROR)

@@ -85,9 +85,7 @@ class HeightFieldSurface:
             self._flat[key] = torch.from_numpy(self.terrain.elevation_m.ravel()).to(device=device, dtype=dtype)
         return self._flat[key]
 
-    # Eager inside a compiled rollout (gnc_meta.learning.compiled): data-dependent shapes and the
-    # numba kernel would cut it into many small graphs, slower than running it as is.
-    @torch.compiler.disable
+    # Eager inside a compiled rollout: gnc_meta.learning.compiled marks it so.
     def ray_cast(self, origins: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         n, k, _ = directions.shape
         o = (origins + torch.tensor(self.spec.target_m, dtype=origins.dtype, device=origins.device))

@@ -222,9 +222,7 @@ class MeshCaster:
         hit = torch.isfinite(ranges)
         return ranges.numpy(), hit.numpy()
 
-    # Eager inside a compiled rollout (gnc_meta.learning.compiled): data-dependent shapes and the
-    # Embree call would cut it into many small graphs, slower than running it as is.
-    @torch.compiler.disable
+    # Eager inside a compiled rollout: gnc_meta.learning.compiled marks it so.
     def ray_cast(self, origins: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """`Surface.ray_cast`: origins (N, 3) [m], unit directions (N, K, 3) -> ranges (N, K) [m], hit (N, K)."""
         n, k, _ = directions.shape
