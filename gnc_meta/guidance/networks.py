@@ -4,7 +4,7 @@ Policy: tanh layers 10*obs_dim -> int(sqrt(h1*h3)) -> 10*act_dim -> act_dim (lin
 Value:  tanh layers 10*obs_dim -> int(sqrt(5*h1)) -> 5 -> 1 (linear).
 In the meta-RL networks layer 2 is a GRU (one layer): `FusedGRU`, nn.GRU's equations and
 parameters with a faster training pass on CPU (guidance/fused_gru.py).
-Weights Xavier-normal, biases zero; a Gaussian policy with a state-independent
+Weights Xavier-normal (a GRU's per gate), biases zero; a Gaussian policy with a state-independent
 log-variance (initially -1) whose mean is the action at test time (REFERENCE).
 """
 
@@ -60,7 +60,7 @@ class ObsScaler(nn.Module):
 GRU_INITS = ("stacked", "per_gate")
 
 
-def _init(module: nn.Module, gru_init: str = "stacked") -> None:
+def _init(module: nn.Module, gru_init: str = "per_gate") -> None:
     """Xavier-normal weights, zero biases. A GRU's weight_ih / weight_hh stack its three gates'
     (H, in) matrices: "stacked" draws over the (3H, in) stack (fan_out 3H), "per_gate" over
     each gate's block, as a GRU written gate by gate would (std 1.37 to 1.41 times larger
@@ -119,7 +119,7 @@ class PolicyNet(nn.Module):
     """Gaussian policy: mean from the trunk, diagonal log-variance a free parameter."""
 
     def __init__(self, obs_dim: int, act_dim: int, recurrent: bool, log_var_init: float = -1.0,
-                 gru_init: str = "stacked"):
+                 gru_init: str = "per_gate"):
         super().__init__()
         self.trunk = Trunk(policy_sizes(obs_dim, act_dim), recurrent)
         self.log_var = nn.Parameter(torch.full((act_dim,), float(log_var_init)))
@@ -135,7 +135,7 @@ class PolicyNet(nn.Module):
 
 
 class ValueNet(nn.Module):
-    def __init__(self, obs_dim: int, recurrent: bool, gru_init: str = "stacked"):
+    def __init__(self, obs_dim: int, recurrent: bool, gru_init: str = "per_gate"):
         super().__init__()
         self.trunk = Trunk(value_sizes(obs_dim), recurrent)
         _init(self, gru_init)

@@ -71,10 +71,11 @@ class TrainConfig:
     just updated, with the old log-probabilities recomputed on them (the authors' code, per
     issue 9). Tried on exp1 GRU-20 at the full budget: no measurable effect (docs/findings.md),
     so off. False: fit on the observations as the policy saw them."""
-    gru_init: str = "stacked"
-    """Xavier-normal draw of the GRU weights: over nn.GRU's stacked (3H, in) matrices, or
-    "per_gate" (each gate's (H, in) block; guidance/networks.py). The paper says only
-    Xavier-normal; tried on exp1 (docs/findings.md)."""
+    gru_init: str = "per_gate"
+    """Xavier-normal draw of the GRU weights: over each gate's (H, in) matrix, as a GRU written
+    gate by gate has them (the authors' Xavier-normal weights), or "stacked" over nn.GRU's
+    (3H, in) stacks (std 27 to 29 % smaller; what we had, guidance/networks.py). On exp1 GRU-20
+    per-gate removed the failure corner's misses (docs/findings.md)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 

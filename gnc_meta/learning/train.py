@@ -81,6 +81,9 @@ def load_checkpoint(path: Path) -> dict:
 
 
 BOOKKEEPING = ("checkpoint_every",)  # TrainConfig fields that do not change the result
+LEGACY_TRAIN = {"gru_init": "stacked"}
+"""Fields added since a checkpoint was written whose new default differs from what it was
+trained with: a checkpoint without them trained this way."""
 
 
 def same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
@@ -89,7 +92,7 @@ def same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
     defaults = io.to_jsonable(TrainConfig())  # fields added since a checkpoint was written
 
     def core(ident: dict) -> dict:
-        train_cfg = {**defaults, **ident["train"]}
+        train_cfg = {**defaults, **LEGACY_TRAIN, **ident["train"]}
         return {**ident, "train": {k: v for k, v in train_cfg.items() if k not in ignored},
                 "sim": upgrade_spec_json(ident["sim"])}
 
