@@ -173,7 +173,8 @@ def train_config(step: Step):
 
 def training_state(step: Step, results_dir: Path) -> tuple[str, str, dict | None]:
     """("done" | "resume" | "redo" | "run", reason, checkpoint) for a training step."""
-    from gnc_meta.learning.train import CHECKPOINT_FILE, CheckpointError, run_identity, same_run, load_checkpoint
+    from gnc_meta.learning.train import (CHECKPOINT_FILE, CheckpointError, load_checkpoint, run_differences,
+                                         run_identity, same_run)
 
     spec, pid = _spec_and_policy(step)
     path = layout.seed_dir(results_dir, spec.name, pid.name, step.seed) / CHECKPOINT_FILE
@@ -188,7 +189,7 @@ def training_state(step: Step, results_dir: Path) -> tuple[str, str, dict | None
         return "done", f"trained ({saved['update']} updates)", saved
     if not saved["finished"] and same_run(saved["identity"], identity, ignore_budget=False):
         return "resume", f"checkpoint at update {saved['update']}", saved
-    return "redo", "trained with another configuration", saved
+    return "redo", f"trained with another configuration ({'; '.join(run_differences(saved['identity'], identity))})", saved
 
 
 def _check_train(step: Step, results_dir: Path) -> tuple[str, str]:

@@ -353,3 +353,16 @@ def test_gru_init_draws_xavier_normal_over_the_stack_or_each_gate(gru_init, fan_
 def test_unknown_gru_init_is_rejected():
     with pytest.raises(ValueError, match="gru_init"):
         PolicyNet(5, 3, recurrent=True, gru_init="orthogonal")
+
+
+def test_gru_init_is_part_of_a_gru_runs_identity_only():
+    from gnc_meta.learning.train import run_differences, run_identity, same_run
+
+    spec = next(iter(experiments.REGISTRY.values()))
+    for name, counts in (("mlp", False), ("gru20", True)):
+        pid = parse_policy(name)
+        new = run_identity(spec, pid, config_for(pid, 300, spec), 0)
+        old = run_identity(spec, pid, config_for(pid, 300, spec, gru_init="stacked"), 0)
+        del old["train"]["gru_init"]  # written before the field existed: trained stacked
+        assert same_run(old, new, ignore_budget=False) is not counts
+        assert run_differences(old, new) == (["gru_init: stacked -> per_gate"] if counts else [])

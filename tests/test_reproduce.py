@@ -122,9 +122,12 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
 
 def test_committed_results_are_up_to_date():
     """A fresh clone's results: the steps of every committed table row are done (nothing
-    would retrain or re-evaluate), so the code still accepts what produced them."""
+    would retrain or re-evaluate), so the code still accepts what produced them. The one
+    exception is named: GRU rows trained before the per-gate weight init became the default
+    (LEGACY_TRAIN), which reproduce retrains; their only difference must be that init."""
     from gnc_meta import tables
 
+    legacy = "trained with another configuration (gru_init: stacked -> per_gate)"
     results = Path(__file__).resolve().parent.parent / "results"
     stale, checked = [], 0
     for spec in experiments.REGISTRY.values():
@@ -132,7 +135,9 @@ def test_committed_results_are_up_to_date():
         if not rows or not (results / spec.name / layout.TABLE_MANIFEST_FILE).exists():
             continue
         planned = plan.plan([spec.name], [0], results, policies=rows)
-        stale += [f"{p.step.id}: {p.reason}" for p in planned if p.todo and p.step.kind != "table"]
+        old_init = {p.step.policy for p in planned if p.step.kind == "train" and p.reason == legacy}
+        stale += [f"{p.step.id}: {p.reason}" for p in planned if p.todo and p.step.kind != "table"
+                  and not (p.step.policy in old_init and p.reason in (legacy, "after train"))]
         checked += len(planned)
     assert checked and not stale, stale
 

@@ -86,17 +86,30 @@ LEGACY_TRAIN = {"gru_init": "stacked"}
 trained with: a checkpoint without them trained this way."""
 
 
-def same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
+RECURRENT_ONLY = ("gru_init",)  # TrainConfig fields that do not change an MLP's training
+
+
+def _core_identity(ident: dict, ignore_budget: bool) -> dict:
+    """The parts of a run identity that decide the result, with fields added since it was
+    written filled in as it was trained."""
+    train_cfg = {**io.to_jsonable(TrainConfig()), **LEGACY_TRAIN, **ident["train"]}
     ignored = BOOKKEEPING + (("episodes",) if ignore_budget else ())
+    ignored += RECURRENT_ONLY if not train_cfg["recurrent"] else ()
+    return {**ident, "train": {k: v for k, v in train_cfg.items() if k not in ignored},
+            "sim": upgrade_spec_json(ident["sim"])}
 
-    defaults = io.to_jsonable(TrainConfig())  # fields added since a checkpoint was written
 
-    def core(ident: dict) -> dict:
-        train_cfg = {**defaults, **LEGACY_TRAIN, **ident["train"]}
-        return {**ident, "train": {k: v for k, v in train_cfg.items() if k not in ignored},
-                "sim": upgrade_spec_json(ident["sim"])}
+def same_run(saved: dict, identity: dict, ignore_budget: bool) -> bool:
+    return _core_identity(saved, ignore_budget) == _core_identity(identity, ignore_budget)
 
-    return core(saved) == core(identity)
+
+def run_differences(saved: dict, identity: dict) -> list[str]:
+    """What differs between two run identities, for messages: "field: old -> new" for each
+    training field, the key's name for anything else (sim, seed, ...)."""
+    a, b = _core_identity(saved, False), _core_identity(identity, False)
+    out = [f"{k}: {a['train'].get(k)} -> {b['train'].get(k)}"
+           for k in sorted(set(a["train"]) | set(b["train"])) if a["train"].get(k) != b["train"].get(k)]
+    return out + [k for k in sorted(set(a) | set(b)) if k != "train" and a.get(k) != b.get(k)]
 
 
 def _nothing_to_resume(ckpt_path: Path) -> CheckpointError:
