@@ -146,6 +146,25 @@ def not_landed_notes(table: Table) -> list[str]:
     return notes
 
 
+def stacked_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) -> list[str]:
+    """One line per GRU row trained with the GRU weights drawn over the stacked gate matrices,
+    before the per-gate default (docs/fidelity.md): it is not what `reproduce` would train now."""
+    import json
+
+    from gnc_meta.learning.train import LEGACY_TRAIN
+
+    notes = []
+    for policy, row in table.frame.iterrows():
+        manifest = layout.seed_dir(results_dir, spec.name, policy, 0) / layout.TRAIN_MANIFEST_FILE
+        if not manifest.exists():
+            continue
+        train = json.loads(manifest.read_text()).get("train", {})
+        if train.get("recurrent") and train.get("gru_init", LEGACY_TRAIN["gru_init"]) == "stacked":
+            notes.append(f"{row['label']}: trained with the GRU weights drawn over the stacked gate "
+                         "matrices, before the per-gate default; gnc-meta reproduce retrains it.")
+    return notes
+
+
 def fmt(value, decimals: int) -> str:
     return "--" if value is None or pd.isna(value) else f"{value:.{decimals}f}"
 

@@ -69,3 +69,22 @@ def test_report_renders_in_a_headless_browser(report, tmp_path):
                     "--window-size=1200,900", page], check=True, capture_output=True, timeout=120)
     data = shot.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000  # a page was drawn, not a blank error
+
+
+def test_tables_name_the_gru_rows_trained_with_the_stacked_init(tmp_path):
+    """Rows whose training predates the per-gate GRU init get a note; MLPs and per-gate GRUs not."""
+    import pandas as pd
+
+    from gnc_meta import tables
+
+    spec = next(iter(experiments.REGISTRY.values()))
+    trains = {"mlp": {"recurrent": False}, "gru20": {"recurrent": True},  # no gru_init: stacked
+              "gru60": {"recurrent": True, "gru_init": "per_gate"}}
+    for policy, train in trains.items():
+        row = layout.seed_dir(tmp_path, spec.name, policy, 0)
+        row.mkdir(parents=True)
+        (row / layout.TRAIN_MANIFEST_FILE).write_text(json.dumps({"train": train}))
+    frame = pd.DataFrame({"label": ["RL", "Meta-RL 20", "Meta-RL 60", "DR/DV"]},
+                         index=pd.Index(["mlp", "gru20", "gru60", "drdv"], name="policy"))
+    notes = tables.stacked_init_notes(tables.Table("position", "", "m", 1, frame), spec, tmp_path)
+    assert len(notes) == 1 and notes[0].startswith("Meta-RL 20:")
