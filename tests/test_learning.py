@@ -347,7 +347,7 @@ def test_gru_init_draws_xavier_normal_over_the_stack_or_each_gate(gru_init, fan_
         expected = math.sqrt(2.0 / (w.shape[1] + fan_out * H))
         for gate in w.detach().chunk(3, dim=0):
             assert float(gate.std()) == pytest.approx(expected, rel=0.05)
-    assert float(layer.bias_ih_l0.abs().max()) == 0.0
+    assert float(layer.bias_ih_l0.detach().abs().max()) == 0.0
 
 
 def test_unknown_gru_init_is_rejected():
