@@ -73,9 +73,10 @@ class TrainConfig:
     so off. False: fit on the observations as the policy saw them."""
     gru_init: str = "per_gate"
     """Xavier-normal draw of the GRU weights: over each gate's (H, in) matrix, as a GRU written
-    gate by gate has them (the authors' Xavier-normal weights), or "stacked" over nn.GRU's
-    (3H, in) stacks (std 27 to 29 % smaller; what we had, guidance/networks.py). On exp1 GRU-20
-    per-gate removed the failure corner's misses (docs/findings.md)."""
+    gate by gate has them (our reading of the paper's Xavier-normal weights), or "stacked" over
+    nn.GRU's (3H, in) stacks (std 27 to 29 % smaller; what we had, guidance/networks.py). On
+    exp1 per gate made the failure corner's misses rarer, 1.75 against 6 a training
+    (docs/fidelity.md, docs/findings.md)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
