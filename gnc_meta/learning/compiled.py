@@ -123,4 +123,18 @@ def rollout_step(make_sim: Callable, policy, scaler, episodes: int, updates: int
         warnings.warn(f"torch.compile of the rollout step failed, using the eager step ({first}); "
                       f"set {ENV_VAR}=0 to skip the attempt", RuntimeWarning, stacklevel=2)
         return policy_step, "eager"
-    return step, "compiled"
+    return _without_guard_checks(step), "compiled"
+
+
+def _without_guard_checks(step: Callable) -> Callable:
+    """`step` run without re-checking its ~580 guards (the sim's and the networks' attributes)
+    at every call: a quarter of a training rollout's time. Safe here because `check` has just
+    compiled the graph for exactly these inputs (same spec, shapes, dtypes, modules), and a
+    training's steps never change them; dynamo still checks what tells this graph from the
+    others cached in the process (other experiments trained by the same worker)."""
+
+    def unguarded(*args):
+        with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
+            return step(*args)
+
+    return unguarded

@@ -242,9 +242,14 @@ class LanderSim:
         rew = spec.reward
         v_targ, _ = target_velocity(r, v, rows.params.shaping_speed, spec.shaping)
         success = landed & (r.norm(dim=-1) < rew.r_lim_m) & (v.norm(dim=-1) < rew.v_lim_mps)
-        if rew.glideslope_min_deg is not None and bool(success.any()):
-            touched = success.clone()
-            success[touched] = self.glideslope_deg(touched) > rew.glideslope_min_deg
+        if rew.glideslope_min_deg is not None:
+            if torch.compiler.is_compiling():
+                # Traced (a compiled rollout): measure every row rather than branch on the data,
+                # so that the whole step stays one graph; the same values for the rows that count.
+                success = success & (self._glideslope_of(rows) > rew.glideslope_min_deg)
+            elif bool(success.any()):
+                touched = success.clone()
+                success[touched] = self.glideslope_deg(touched) > rew.glideslope_min_deg
         violated = glideslope_violated(spec, r, landed)  # exp3's constraint (None: off)
         terms = reward_terms(spec, v, v_targ, thrust, success, violated)
 
@@ -264,7 +269,9 @@ class LanderSim:
     def glideslope_deg(self, mask: torch.Tensor) -> torch.Tensor:
         """Glideslope of the rows in `mask` at their current state (call right after
         `step`), measured as RewardSpec.glideslope says."""
-        rows = self.rows.select(mask)
+        return self._glideslope_of(self.rows.select(mask))
+
+    def _glideslope_of(self, rows: Rows) -> torch.Tensor:
         if self.path is None:
             return physics.velocity_glideslope_deg(rows.state.v)
         return physics.path_glideslope_deg(self.path[rows.episode], self.path_count[rows.episode], rows.state.r,
