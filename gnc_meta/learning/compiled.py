@@ -103,8 +103,9 @@ def check(make_sim: Callable, policy, scaler, episodes: int, step: Callable) -> 
             noise = torch.randn((episodes, policy.log_var.shape[0]), generator=noise_gen).to(device)
             outs = []
             for i, fn in enumerate((policy_step, step)):
-                raw, x, hs[i], action, logp, out = fn(sims[i], policy, scaler, hs[i], noise, std)
-                outs.append((raw, action, logp, out.reward_shaping, out.done))
+                rec = fn(sims[i], policy, scaler, hs[i], noise, std)
+                hs[i] = rec.h
+                outs.append((rec.raw, rec.action, rec.logp, rec.reward_shaping, rec.done))
             for a, b in zip(*outs):
                 if not _agree(a, b):
                     raise RuntimeError("the compiled rollout step disagrees with the eager one")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import torch
 
@@ -124,18 +124,34 @@ def lander_factory(spec: LanderSpec, device: torch.device | str | None = None
     return lambda n, generator: LanderSim(spec, n, generator, device=device)
 
 
+class StepRecord(NamedTuple):
+    """What `collect` keeps of one lockstep step."""
+
+    raw: torch.Tensor  # (E, obs_dim) observation before scaling
+    obs: torch.Tensor  # (E, obs_dim) scaled, as the policy saw it
+    h: torch.Tensor | None  # policy GRU state after the step
+    action: torch.Tensor
+    logp: torch.Tensor
+    reward_shaping: torch.Tensor  # float32
+    reward_terminal: torch.Tensor  # float32
+    done: torch.Tensor
+    success: torch.Tensor
+
+
 def policy_step(sim, policy: PolicyNet, scaler: ObsScaler, h: torch.Tensor | None, noise: torch.Tensor,
-                std: torch.Tensor):
+                std: torch.Tensor) -> StepRecord:
     """One lockstep navigation step of a stochastic rollout: observe, scale, act with
     `noise` (drawn by the caller, so the random stream is the same compiled or not),
-    step the simulator. The unit `collect` compiles (gnc_meta.learning.compiled)."""
+    step the simulator. The unit `collect` compiles (gnc_meta.learning.compiled); it returns
+    only what `collect` keeps, so that the compiled step allocates no unused outputs."""
     raw = sim.observe().vector
     x = scaler(raw)
     mean, h = policy(x.unsqueeze(1), h)
     mean = mean.squeeze(1)
     action = mean + std * noise
     out = sim.step(action)
-    return raw, x, h, action, policy.log_prob(mean, action), out
+    return StepRecord(raw, x, h, action, policy.log_prob(mean, action), out.reward_shaping.float(),
+                      out.reward_terminal.float(), out.done, out.success)
 
 
 def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: int,
@@ -157,7 +173,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
     h = torch.zeros(1, episodes, policy.trunk.hidden_size, device=device) if recurrent else None
     std = (0.5 * policy.log_var.detach()).exp()
     act_dim = policy.log_var.shape[0]
-    obs_l, raw_obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l, raw_l = [], [], [], [], [], [], [], [], []
+    obs_l, raw_obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l = [], [], [], [], [], [], [], []
     r_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
     v_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
     success = torch.zeros(episodes, dtype=torch.bool, device=device)
@@ -167,20 +183,20 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
             if recurrent:
                 h_l.append(h[0])
             noise = torch.randn((episodes, act_dim), generator=action_gen).to(device)
-            raw, x, h, action, logp, out = step(sim, policy, scaler, h, noise, std)
-            raw_l.append(raw[alive])
-            raw_obs_l.append(raw)
-            obs_l.append(x)
-            act_l.append(action)
-            logp_l.append(logp)
-            rs_l.append(out.reward_shaping.float())
-            rt_l.append(out.reward_terminal.float())
+            rec = step(sim, policy, scaler, h, noise, std)
+            h = rec.h
+            raw_obs_l.append(rec.raw)
+            obs_l.append(rec.obs)
+            act_l.append(rec.action)
+            logp_l.append(rec.logp)
+            rs_l.append(rec.reward_shaping)
+            rt_l.append(rec.reward_terminal)
             mask_l.append(alive.clone())
-            ended = out.done & alive
+            ended = rec.done & alive
             if bool(ended.any()):
                 stats = sim.terminal_stats(ended)
                 r_f[ended], v_f[ended] = stats.r, stats.v
-                success[ended] = out.success[ended]
+                success[ended] = rec.success[ended]
                 alive &= ~ended
     length = len(mask_l)
     padded = math.ceil(length / unroll) * unroll
@@ -198,7 +214,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
         mask=stack(mask_l).bool(), h_policy=stack(h_l) if recurrent else None,
         stats=EpisodeStats(r_f=r_f.norm(dim=-1), v_f=v_f.norm(dim=-1), success=success),
     )
-    return rollout, torch.cat(raw_l)
+    return rollout, torch.stack(raw_obs_l)[mask]  # the running steps' raw observations, step by step
 
 
 def discounted_returns(rewards: torch.Tensor, mask: torch.Tensor, gamma: float) -> torch.Tensor:
