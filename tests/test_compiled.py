@@ -3,6 +3,7 @@ float tolerance, and the eager step whenever it cannot be used."""
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 
@@ -100,3 +101,26 @@ def test_cli_import_leaves_dynamo_unloaded_and_ray_casts_are_marked_once():
     compiled._keep_ray_casts_eager()
     assert all(getattr(fn, "_gnc_meta_eager", False) for fn in marked)
     assert [cls.ray_cast for cls in (HeightFieldSurface, MeshCaster)] == marked  # not wrapped twice
+
+
+@needs_compiler
+def test_unguarded_compiled_steps_keep_two_graphs_of_one_process_apart(monkeypatch):
+    """The compiled step skips re-evaluating its guards at each call (a quarter of a rollout's
+    time). A process that trains two simulators (a `reproduce` worker) compiles a graph for
+    each: each training must still run its own, here two specs that differ only in one
+    constant (the engines' Isp) and the batch size."""
+    monkeypatch.setenv(compiled.ENV_VAR, "1")
+    spec = _first_state_observed()[0].training_sim
+    vehicle = dataclasses.replace(spec.vehicle, isp_s=spec.vehicle.isp_s / 3)
+    sims = {"paper": (spec, 6), "weak engine": (dataclasses.replace(spec, vehicle=vehicle), 5)}
+    ppo = _agent(_first_state_observed()[0], recurrent=True)
+    steps = {name: compiled.rollout_step(lander_factory(s), ppo.policy, ppo.scaler, n, updates=1)[0]
+             for name, (s, n) in sims.items()}
+    for name in [*sims, *sims]:  # each graph used again after the other
+        s, n = sims[name]
+        runs = [collect(lander_factory(s), ppo.policy, ppo.scaler, n, torch.Generator().manual_seed(3),
+                        torch.Generator().manual_seed(4), 20, fn) for fn in (policy_step, steps[name])]
+        (eager, raw_e), (comp, raw_c) = runs
+        assert torch.equal(eager.mask, comp.mask), name
+        scale = raw_e.abs().amax(0).clamp_min(1.0)
+        assert float(((raw_e - raw_c).abs() / scale).max()) < 1e-5, name

@@ -132,7 +132,9 @@ def _without_guard_checks(step: Callable) -> Callable:
     at every call: a quarter of a training rollout's time. Safe here because `check` has just
     compiled the graph for exactly these inputs (same spec, shapes, dtypes, modules), and a
     training's steps never change them; dynamo still checks what tells this graph from the
-    others cached in the process (other experiments trained by the same worker)."""
+    others cached in the process (other experiments trained by the same worker). Never hand it
+    inputs that `check` did not compile first: they would run another graph (a spec with
+    another Isp runs the first spec's constants; tests/test_compiled.py)."""
 
     def unguarded(*args):
         with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
