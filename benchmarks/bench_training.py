@@ -410,6 +410,7 @@ def main(argv=None) -> None:
     print()
     print(f"    Real trainings ({args.results_dir / exp.name}/<policy>/{CURVE_FILE}); these are the real figures")
     real_rows = []
+    real_steps: dict[str, float] = {}  # mean env steps per update of each finished real training
     bench_rate = {r["name"]: r["steps_per_s"] for r in ours}
     for name in POLICIES:
         rc = real_curve(args.results_dir, exp.name, name, budget)
@@ -419,6 +420,7 @@ def main(argv=None) -> None:
             real_rows.append([LABELS[name], "-", "-", "-", "-", "-", "-", f"unreadable: {rc['error']}", "-"])
         else:
             rate = bench_rate.get(name)
+            real_steps[name] = rc["mean_env_steps"]
             real_rows.append([
                 LABELS[name], f"{rc['updates']:,}", f"{rc['mean_update_s']:.3f}", f"{rc['mean_env_steps']:,.0f}",
                 f"{rc['last_mean_update_s']:.3f}/{rc['last_mean_env_steps']:,.0f}", f"{rc['steps_per_s']:,.0f}",
@@ -485,11 +487,14 @@ def main(argv=None) -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS: {peak:,.1f} MiB; command: {' '.join([Path(sys.argv[0]).name] + sys.argv[1:])}")
     if args.json is not None:
-        write_json(args.json, exp.name, args, ours, sb3)
+        write_json(args.json, exp.name, args, ours, sb3, real_steps)
 
 
-def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | None) -> None:
-    """The benchmark's figures as one JSON file (README's performance table comes from it)."""
+def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | None,
+               real_steps: dict[str, float]) -> None:
+    """The benchmark's figures as one JSON file (README's performance table comes from it).
+    `real_steps`: a committed training's mean env steps per update, by policy, for the
+    projection at real episode lengths (a fresh policy's episodes are a third as long)."""
     from gnc_meta import io
 
     cases = []
@@ -500,6 +505,9 @@ def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | 
                       "rollout_vs_eager": round(r["rollout_vs_eager"], 2), "compile_s": round(r["compile_s"], 1),
                       "update_vs_sequential": round(r["update_vs_sequential"], 2),
                       "projected_30k_min": round(30_000 / r["episodes_per_update"] * per_update / 60, 2),
+                      "projected_30k_min_at_real_lengths": (
+                          round(30_000 / r["episodes_per_update"] * real_steps[r["name"]] / r["steps_per_s"] / 60, 2)
+                          if r["name"] in real_steps else None),
                       "ratio_vs_sb3": round(r["steps_per_s"] / sb3["steps_per_s"], 2) if sb3 else None})
     if sb3 is not None:
         cases.append({"case": "sb3-recurrentppo", "env_steps_per_s": round(sb3["steps_per_s"], 1),
