@@ -75,7 +75,7 @@ class TrainConfig:
     """Xavier-normal draw of the GRU weights: over each gate's (H, in) matrix, as a GRU written
     gate by gate has them (our reading of the paper's Xavier-normal weights), or "stacked" over
     nn.GRU's (3H, in) stacks (std 27 to 29 % smaller; what we had, guidance/networks.py). On
-    exp1 per gate made the failure corner's misses rarer, 1.75 against 6 a training
+    exp1 per gate made the failure corner's misses rarer, 2.6 against 6 a training
     (docs/fidelity.md, docs/findings.md)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
