@@ -124,3 +124,24 @@ def test_unguarded_compiled_steps_keep_two_graphs_of_one_process_apart(monkeypat
         assert torch.equal(eager.mask, comp.mask), name
         scale = raw_e.abs().amax(0).clamp_min(1.0)
         assert float(((raw_e - raw_c).abs() / scale).max()) < 1e-5, name
+
+
+def _first_ray_casting():
+    return [next(spec for spec in experiments.REGISTRY.values()
+                 if not isinstance(spec.training_sim.observation, StateFeatures))]
+
+
+@needs_compiler
+@pytest.mark.parametrize("spec", _first_ray_casting(), ids=lambda s: s.name)
+def test_a_ray_casting_step_keeps_its_guards_and_runs_whole_rollouts(spec, monkeypatch):
+    """A sensor simulator's step is several graphs around the eager ray casts, and the code after
+    a break is compiled when a rollout first reaches it: without its guards that compile would
+    be refused mid-training (as it was, before this test, for exp3)."""
+    monkeypatch.setenv(compiled.ENV_VAR, "1")
+    ppo = _agent(spec, recurrent=True)
+    make_sim = lander_factory(spec.training_sim)
+    step, mode = compiled.rollout_step(make_sim, ppo.policy, ppo.scaler, 3, updates=1)
+    assert mode == "compiled" and compiled.casts_rays(make_sim(1, torch.Generator().manual_seed(0)))
+    rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, 3, torch.Generator().manual_seed(5),
+                           torch.Generator().manual_seed(6), 20, step)  # to every episode's end
+    assert not rollout.mask[-1].any() and raw.shape[0] == rollout.steps

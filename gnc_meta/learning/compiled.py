@@ -31,6 +31,7 @@ from typing import Callable
 import torch
 
 from gnc_meta.learning.ppo import policy_step
+from gnc_meta.sim.sensors import StateFeatures
 
 ENV_VAR = "GNC_META_COMPILE"
 COMPILE_MIN_UPDATES = 100
@@ -88,9 +89,10 @@ def _agree(a: torch.Tensor, b: torch.Tensor) -> bool:
     return bool(torch.allclose(a, b, rtol=CHECK_RTOL, atol=CHECK_RTOL))
 
 
-def check(make_sim: Callable, policy, scaler, episodes: int, step: Callable) -> None:
+def check(make_sim: Callable, policy, scaler, episodes: int, step: Callable) -> bool:
     """Run `step` and the eager step side by side on two identical throwaway batches (their own
-    generator: the training's random streams are untouched); raise if they disagree."""
+    generator: the training's random streams are untouched); raise if they disagree. Returns
+    whether the step is one graph (its simulator casts no rays)."""
     sims = [make_sim(episodes, torch.Generator().manual_seed(20_240_601)) for _ in range(2)]
     device = policy.log_var.device
     h = (torch.zeros(1, episodes, policy.trunk.hidden_size, device=device)
@@ -109,6 +111,7 @@ def check(make_sim: Callable, policy, scaler, episodes: int, step: Callable) -> 
             for a, b in zip(*outs):
                 if not _agree(a, b):
                     raise RuntimeError("the compiled rollout step disagrees with the eager one")
+    return not casts_rays(sims[0])
 
 
 def rollout_step(make_sim: Callable, policy, scaler, episodes: int, updates: int) -> tuple[Callable, str]:
@@ -118,18 +121,27 @@ def rollout_step(make_sim: Callable, policy, scaler, episodes: int, updates: int
         return policy_step, "eager"
     try:
         step = _compiled_step()
-        check(make_sim, policy, scaler, episodes, step)
+        one_graph = check(make_sim, policy, scaler, episodes, step)
     except Exception as err:  # no working compiler, an unsupported operator, a miscompile, ...
         first = (f"{type(err).__name__}: {err}".strip().splitlines() or [""])[0][:300]
         warnings.warn(f"torch.compile of the rollout step failed, using the eager step ({first}); "
                       f"set {ENV_VAR}=0 to skip the attempt", RuntimeWarning, stacklevel=2)
         return policy_step, "eager"
-    return _without_guard_checks(step), "compiled"
+    return (_without_guard_checks(step) if one_graph else step), "compiled"
+
+
+def casts_rays(sim) -> bool:
+    """Whether the simulator's sensors cast rays. Its compiled step is then several graphs
+    around the eager casts (`_keep_ray_casts_eager`), and dynamo compiles the code after a
+    break only when a rollout first reaches it, so that step must keep its guards."""
+    return not isinstance(sim.spec.observation, StateFeatures)
 
 
 def _without_guard_checks(step: Callable) -> Callable:
     """`step` run without re-checking its ~580 guards (the sim's and the networks' attributes)
-    at every call: a quarter of a training rollout's time. Safe here because `check` has just
+    at every call: a quarter of a training rollout's time. Only for a step that is one graph
+    (`casts_rays` false): after a graph break dynamo may still have code to compile, which this
+    stance refuses (RuntimeError: "Recompilation triggered with skip_guard_eval_unsafe"). Safe here because `check` has just
     compiled the graph for exactly these inputs (same spec, shapes, dtypes, modules), and a
     training's steps never change them; dynamo still checks what tells this graph from the
     others cached in the process (other experiments trained by the same worker). Never hand it
