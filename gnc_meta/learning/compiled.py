@@ -141,10 +141,10 @@ def _without_guard_checks(step: Callable) -> Callable:
     """`step` run without re-checking its ~580 guards (the sim's and the networks' attributes)
     at every call: a quarter of a training rollout's time. Only for a step that is one graph
     (`casts_rays` false): after a graph break dynamo may still have code to compile, which this
-    stance refuses (RuntimeError: "Recompilation triggered with skip_guard_eval_unsafe"). Safe here because `check` has just
-    compiled the graph for exactly these inputs (same spec, shapes, dtypes, modules), and a
-    training's steps never change them; dynamo still checks what tells this graph from the
-    others cached in the process (other experiments trained by the same worker). Never hand it
+    stance refuses ("Recompilation triggered with skip_guard_eval_unsafe"). Safe here because
+    `check` has just compiled the graph for exactly these inputs (same spec, shapes, dtypes,
+    modules), and a training's steps never change them; dynamo still checks what tells this graph
+    from the others cached in the process (other experiments trained by the same worker). Never hand it
     inputs that `check` did not compile first: they would run another graph (a spec with
     another Isp runs the first spec's constants; tests/test_compiled.py)."""
 
