@@ -552,6 +552,25 @@ def test_path_glideslope_against_a_hand_computed_path():
     assert torch.allclose(got, torch.rad2deg(torch.atan(t64([3.1 / 2.5, 100.0]))))
 
 
+def test_the_simulators_recent_steps_first_search_finds_the_whole_path_search_reference():
+    """LanderSim looks for the path reference in the latest steps first, then in the whole
+    path: on random paths (references recent, old and absent) it gives the one-search answer."""
+    from gnc_meta.sim.lander import RECENT_PATH_STEPS
+
+    g = torch.Generator().manual_seed(0)
+    sim = LanderSim(LanderSpec(), 400, g)
+    for scale in (0.3, 1.0, 3.0, 30.0):  # small scales: most references older than the window
+        sim.path.copy_(scale * torch.randn(sim.path.shape, generator=g, dtype=torch.float64))
+        sim.path_count.copy_(torch.randint(0, sim.path.shape[0], (400,), generator=g))
+        sim.path_count[:20] = torch.arange(20)  # shorter than the window, and empty
+        episode = torch.randperm(400, generator=g)[:300]
+        r = torch.randn(300, 3, generator=g, dtype=torch.float64)
+        got = sim._glideslope(episode, r, r)
+        want = physics.path_glideslope_deg(sim.path[:, episode].transpose(0, 1), sim.path_count[episode], r, 2.0)
+        assert torch.equal(got.nan_to_num(-1.0), want.nan_to_num(-1.0)), scale
+    assert RECENT_PATH_STEPS < sim.path.shape[0]
+
+
 def test_path_glideslope_bonus_follows_the_path_not_the_touchdown_velocity():
     """A vertical descent touching down with a sideways kick earns the bonus under the path
     definition and loses it under the velocity angle; a 45 deg approach loses it under both."""

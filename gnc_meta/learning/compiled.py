@@ -71,7 +71,9 @@ def _compiled_step() -> Callable:
         # Each experiment (and policy shape) compiles its own graph; a Ray worker of `reproduce`
         # trains many rows in one process, past dynamo's default of 8 per function.
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-        _compiled = torch.compile(policy_step, dynamic=False)
+        # cpp_wrapper: the code that allocates the graph's buffers and calls its kernels is C++
+        # rather than Python; a rollout step's ~40 buffer allocations were a third of its time.
+        _compiled = torch.compile(policy_step, dynamic=False, options={"cpp_wrapper": True})
     return _compiled
 
 

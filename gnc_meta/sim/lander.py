@@ -25,6 +25,9 @@ from gnc_meta.sim.shaping import target_velocity
 from gnc_meta.sim.spec import LanderSpec
 from gnc_meta.sim.state import EpisodeParams, LanderState, NavEstimate
 
+# Navigation steps the path glideslope's reference is first looked for in (LanderSim._glideslope).
+RECENT_PATH_STEPS = 16
+
 # Episode outcomes, stored per episode in the results (gnc_meta.sim.reward.Outcome).
 RUNNING, LANDED, TIMEOUT, DIVERGED, GLIDESLOPE = (int(o) for o in Outcome)
 OUTCOME_NAMES = {int(o): o.label for o in Outcome}
@@ -112,7 +115,9 @@ class LanderSim:
         self.rows = self.sample_rows(num_episodes)
         # Navigation-step positions of each episode (slot = Rows.episode), for the
         # path glideslope; slots are reused by reset_rows, whose t restarts at 0.
-        self.path = (torch.zeros(num_episodes, self.max_steps + 1, 3, dtype=dtype, device=self.device)
+        # Step-major (step, slot, xyz): one step's writes land in one contiguous plane, not
+        # one row in each episode's own stretch of a buffer of hundreds of MB.
+        self.path = (torch.zeros(self.max_steps + 1, num_episodes, 3, dtype=dtype, device=self.device)
                      if spec.reward.glideslope == "path" else None)
         self.path_count = torch.zeros(num_episodes, dtype=torch.long, device=self.device)
 
@@ -172,7 +177,8 @@ class LanderSim:
     def remove(self, mask: torch.Tensor) -> None:
         """Drop the rows where mask is True (finished episodes)."""
         if bool(mask.any()):
-            self.rows = self.rows.select(~mask)
+            # One index for every field: a boolean mask would be converted for each of them.
+            self.rows = self.rows.select((~mask).nonzero().squeeze(1))
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -181,6 +187,8 @@ class LanderSim:
     def estimate(self) -> NavEstimate:
         """Navigation estimate of (r, v): the true state, biased in experiment 4."""
         st, p, mode = self.rows.state, self.rows.params, self.spec.bias.mode
+        if self.spec.bias.position is None and self.spec.bias.velocity is None:
+            return NavEstimate(st.r, st.v)  # no bias drawn: r + 0 |r| is r
         if mode == "per_axis":
             return NavEstimate(st.r + p.bias_r * st.r.abs(), st.v + p.bias_v * st.v.abs())
         return NavEstimate(st.r + p.bias_r * st.r.norm(dim=-1, keepdim=True),
@@ -224,17 +232,22 @@ class LanderSim:
         if self.path is not None:
             # Rows kept stepping after their end (masked out) must not index past the buffer.
             k = self.path_count[rows.episode].clamp(max=self.max_steps)
-            self.path[rows.episode, k] = r
+            self.path[k, rows.episode] = r
             self.path_count[rows.episode] = k + 1
         landed = r[:, 2] < 0
+        traced = torch.compiler.is_compiling()
         for _ in range(spec.integration.substeps):
             r_new, v_new, m_new = self._integrate(r, v, m, thrust, mdot)
             # Sub-stepping stops at touchdown: rows already below z = 0 keep their state.
-            keep = landed.unsqueeze(-1)
-            r = torch.where(keep, r, r_new)
-            v = torch.where(keep, v, v_new)
-            m = torch.where(landed, m, m_new)
-            t = torch.where(landed, t, t + dt)
+            # (Eager, the masking is skipped while no row has touched down: most sub-steps.)
+            if traced or bool(landed.any()):
+                keep = landed.unsqueeze(-1)
+                r = torch.where(keep, r, r_new)
+                v = torch.where(keep, v, v_new)
+                m = torch.where(landed, m, m_new)
+                t = torch.where(landed, t, t + dt)
+            else:
+                r, v, m, t = r_new, v_new, m_new, t + dt
             landed = r[:, 2] < 0
         st.r, st.v, st.m, st.t = r, v, m, t
 
@@ -243,7 +256,7 @@ class LanderSim:
         v_targ, _ = target_velocity(r, v, rows.params.shaping_speed, spec.shaping)
         success = landed & (r.norm(dim=-1) < rew.r_lim_m) & (v.norm(dim=-1) < rew.v_lim_mps)
         if rew.glideslope_min_deg is not None:
-            if torch.compiler.is_compiling():
+            if traced:
                 # Traced (a compiled rollout): measure every row rather than branch on the data,
                 # so that the whole step stays one graph; the same values for the rows that count.
                 success = success & (self._glideslope_of(rows) > rew.glideslope_min_deg)
@@ -261,21 +274,40 @@ class LanderSim:
 
     def terminal_stats(self, mask: torch.Tensor) -> TerminalStats:
         """Terminal statistics of the rows in `mask` (call right after `step`)."""
-        rows = self.rows.select(mask)
-        st = rows.state
-        return TerminalStats(episode=rows.episode, r=st.r, v=st.v, fuel_kg=rows.params.mass0 - st.m,
-                             glideslope_deg=self.glideslope_deg(mask), time_s=st.t)
+        index = mask.nonzero().squeeze(1)
+        st, episode = self.rows.state, self.rows.episode[index]
+        r, v = st.r[index], st.v[index]
+        return TerminalStats(episode=episode, r=r, v=v, fuel_kg=self.rows.params.mass0[index] - st.m[index],
+                             glideslope_deg=self._glideslope(episode, r, v), time_s=st.t[index])
 
     def glideslope_deg(self, mask: torch.Tensor) -> torch.Tensor:
         """Glideslope of the rows in `mask` at their current state (call right after
         `step`), measured as RewardSpec.glideslope says."""
-        return self._glideslope_of(self.rows.select(mask))
+        st = self.rows.state
+        return self._glideslope(self.rows.episode[mask], st.r[mask], st.v[mask])
 
     def _glideslope_of(self, rows: Rows) -> torch.Tensor:
+        return self._glideslope(rows.episode, rows.state.r, rows.state.v)
+
+    def _glideslope(self, episode: torch.Tensor, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Glideslope of the episodes in slots `episode` at positions r, velocities v (N, 3)."""
         if self.path is None:
-            return physics.velocity_glideslope_deg(rows.state.v)
-        return physics.path_glideslope_deg(self.path[rows.episode], self.path_count[rows.episode], rows.state.r,
-                                           self.spec.reward.glideslope_ref_height_m)
+            return physics.velocity_glideslope_deg(v)
+        count, height = self.path_count[episode], self.spec.reward.glideslope_ref_height_m
+        if torch.compiler.is_compiling():  # traced: no data-dependent branch
+            return physics.path_glideslope_deg(self.path[:, episode].transpose(0, 1), count, r, height)
+        # The reference is usually a few steps back: search the latest RECENT_PATH_STEPS first
+        # (oldest first; before step 0 it repeats step 0), then the whole path for the rows
+        # whose reference is older. The same reference as one search over the whole path.
+        back = torch.arange(RECENT_PATH_STEPS - 1, -1, -1, device=self.device)
+        steps = (count.unsqueeze(1) - 1 - back).clamp_min(0)  # (N, RECENT_PATH_STEPS)
+        recent = self.path[steps, episode.unsqueeze(1)]  # (N, RECENT_PATH_STEPS, 3)
+        ref, found = physics.path_reference(recent, torch.where(count > 0, RECENT_PATH_STEPS, 0), r, height)
+        older = ~found & (count > RECENT_PATH_STEPS)
+        if bool(older.any()):
+            ref[older], found[older] = physics.path_reference(
+                self.path[:, episode[older]].transpose(0, 1), count[older], r[older], height)
+        return physics.glideslope_from_reference_deg(ref, found, r)
 
     @property
     def max_steps(self) -> int:

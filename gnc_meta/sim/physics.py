@@ -109,20 +109,38 @@ def velocity_glideslope_deg(v: torch.Tensor) -> torch.Tensor:
 PATH_GLIDESLOPE_NONE = 100.0
 
 
+def path_reference(path: torch.Tensor, count: torch.Tensor, r: torch.Tensor,
+                   ref_height_m: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The reference of the authors' path glideslope: the latest earlier navigation-step
+    position whose altitude differs from z by more than `ref_height_m`.
+
+    path (N, K, 3) navigation-step positions, oldest first, of which the first count (N,) are
+    valid; r (N, 3) the current position. -> (r_ref (N, 3), found (N,) bool); r_ref is
+    path[:, 0] where none was found."""
+    k = torch.arange(path.shape[1], device=path.device)
+    far = ((path[..., 2] - r[:, None, 2]).abs() > ref_height_m) & (k < count[:, None])
+    last = torch.where(far, k, -1).amax(dim=1)  # -1: none
+    ref = path[torch.arange(path.shape[0], device=path.device), last.clamp_min(0)]
+    return ref, last >= 0
+
+
+def glideslope_from_reference_deg(ref: torch.Tensor, found: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+    """gs = |z_ref - z| / |xy_ref - xy| (PATH_GLIDESLOPE_NONE where no reference was found),
+    as atan(gs) in degrees. ref, r (N, 3); found (N,) bool. -> (N,)."""
+    gs = (ref[:, 2] - r[:, 2]).abs() / (ref[:, :2] - r[:, :2]).norm(dim=-1)
+    gs = torch.where(found, gs, torch.full_like(gs, PATH_GLIDESLOPE_NONE))
+    return torch.rad2deg(torch.atan(gs))
+
+
 def path_glideslope_deg(path: torch.Tensor, count: torch.Tensor, r: torch.Tensor,
                         ref_height_m: float) -> torch.Tensor:
     """Glideslope as the authors measure it (REFERENCE, 'Mars environment'): the
     elevation angle of the path from r_ref to r, where r_ref is the latest earlier
     navigation-step position whose altitude differs from z by more than
-    `ref_height_m`; gs = |z_ref - z| / |xy_ref - xy| (PATH_GLIDESLOPE_NONE when
-    there is no such position), returned as atan(gs) in degrees.
+    `ref_height_m` (`path_reference`); gs = |z_ref - z| / |xy_ref - xy|
+    (PATH_GLIDESLOPE_NONE when there is no such position), returned as atan(gs) in degrees.
 
     path (N, K, 3) navigation-step positions, of which the first count (N,) are
     valid; r (N, 3) the current position. -> (N,)."""
-    k = torch.arange(path.shape[1], device=path.device)
-    far = ((path[..., 2] - r[:, None, 2]).abs() > ref_height_m) & (k < count[:, None])
-    last = torch.where(far, k, -1).amax(dim=1)  # -1: none
-    ref = path[torch.arange(path.shape[0], device=path.device), last.clamp_min(0)]
-    gs = (ref[:, 2] - r[:, 2]).abs() / (ref[:, :2] - r[:, :2]).norm(dim=-1)
-    gs = torch.where(last >= 0, gs, torch.full_like(gs, PATH_GLIDESLOPE_NONE))
-    return torch.rad2deg(torch.atan(gs))
+    ref, found = path_reference(path, count, r, ref_height_m)
+    return glideslope_from_reference_deg(ref, found, r)
