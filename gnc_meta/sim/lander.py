@@ -259,7 +259,7 @@ class LanderSim:
             if traced:
                 # Traced (a compiled rollout): measure every row rather than branch on the data,
                 # so that the whole step stays one graph; the same values for the rows that count.
-                success = success & (self._glideslope_of(rows) > rew.glideslope_min_deg)
+                success = success & (self._glideslope(rows.episode, r, v) > rew.glideslope_min_deg)
             elif bool(success.any()):
                 touched = success.clone()
                 success[touched] = self.glideslope_deg(touched) > rew.glideslope_min_deg
@@ -286,16 +286,16 @@ class LanderSim:
         st = self.rows.state
         return self._glideslope(self.rows.episode[mask], st.r[mask], st.v[mask])
 
-    def _glideslope_of(self, rows: Rows) -> torch.Tensor:
-        return self._glideslope(rows.episode, rows.state.r, rows.state.v)
-
     def _glideslope(self, episode: torch.Tensor, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """Glideslope of the episodes in slots `episode` at positions r, velocities v (N, 3)."""
         if self.path is None:
             return physics.velocity_glideslope_deg(v)
         count, height = self.path_count[episode], self.spec.reward.glideslope_ref_height_m
+        def paths(slots):  # (N, K, 3), oldest first
+            return self.path[:, slots].transpose(0, 1)
+
         if torch.compiler.is_compiling():  # traced: no data-dependent branch
-            return physics.path_glideslope_deg(self.path[:, episode].transpose(0, 1), count, r, height)
+            return physics.path_glideslope_deg(paths(episode), count, r, height)
         # The reference is usually a few steps back: search the latest RECENT_PATH_STEPS first
         # (oldest first; before step 0 it repeats step 0), then the whole path for the rows
         # whose reference is older. The same reference as one search over the whole path.
@@ -305,8 +305,7 @@ class LanderSim:
         ref, found = physics.path_reference(recent, torch.where(count > 0, RECENT_PATH_STEPS, 0), r, height)
         older = ~found & (count > RECENT_PATH_STEPS)
         if bool(older.any()):
-            ref[older], found[older] = physics.path_reference(
-                self.path[:, episode[older]].transpose(0, 1), count[older], r[older], height)
+            ref[older], found[older] = physics.path_reference(paths(episode[older]), count[older], r[older], height)
         return physics.glideslope_from_reference_deg(ref, found, r)
 
     @property
