@@ -537,6 +537,25 @@ def test_breakdown_bad_bins_and_truncated_file(tmp_path, evaluated, capsys, monk
     assert code == 2 and "lacks" in err, err
 
 
+def test_descent_profile_takes_each_episode_at_its_first_step_below_each_altitude():
+    import runpy
+
+    profile = runpy.run_path(str(REPO / "scripts" / "descent_profile.py"))["profile"]
+    z = np.arange(20.0, -1.0, -1.0)  # 20 m down to 0: the first step below 15 m is at 14 m
+    frames = []
+    for episode, (sx, sy) in enumerate(((0.1, 0.0), (0.3, -0.2))):
+        frame = pd.DataFrame({"episode": episode, "t_s": 20.0 - z, "r_z": z, "r_x": sx * (20 - z),
+                              "r_y": sy * (20 - z), "v_x": -sx, "v_y": -sy})
+        frames.append(frame.sample(frac=1.0, random_state=episode))  # the order must not matter
+    table = profile(pd.concat(frames), [15.0]).set_index("altitude")
+    assert table.loc["15 m", "x_mean_m"] == pytest.approx((0.6 + 1.8) / 2)
+    assert table.loc["15 m", "y_mean_m"] == pytest.approx(-0.6)
+    assert table.loc["touchdown", "x_mean_m"] == pytest.approx((2.0 + 6.0) / 2)
+    assert table.loc["touchdown", "horizontal_m"] == pytest.approx((2.0 + np.hypot(6.0, 4.0)) / 2)
+    assert table.loc["touchdown", "vx_mps"] == pytest.approx(-0.2)
+    assert list(table["episodes"]) == [2, 2]
+
+
 def test_run_has_one_subcommand_per_experiment_with_its_options():
     from gnc_meta.experiments.variants import SIM_OPTIONS
 
