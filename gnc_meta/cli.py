@@ -330,7 +330,8 @@ def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controll
     return result
 
 
-TRAIN_EPISODES = typer.Option(None, "--episodes", help="Training budget in episodes (default: the paper's, 30,000).")
+TRAIN_EPISODES = typer.Option(None, "--episodes", help="Training budget in episodes (default: the paper's for "
+                              "the experiment: 30,000, or 60,000 to 90,000 for the sensor experiments).")
 SEED = typer.Option(0, "--seed", help="Training seed. Seed 0 is the table's row (RESULTS_DIR/<experiment>/<policy>/); "
                     "seed N >= 1 goes to .../<policy>/seed<N>/. Every seed is tested on the same test episodes.")
 STEPS = typer.Option(None, "--steps", help="The GRU (meta-RL) policy whose recurrent layer is unrolled T steps in training (implies --policy gru).")
