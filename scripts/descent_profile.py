@@ -35,7 +35,7 @@ def profile(paths: pd.DataFrame, altitudes: list[float]) -> pd.DataFrame:
     over the episodes of `paths` (evaluation.trajectories' table), each taken at the first
     navigation step below that altitude."""
     rows = []
-    ordered = paths.dropna(subset=["r_z"]).sort_values(["episode", "t_s"], kind="stable")
+    ordered = paths.sort_values(["episode", "t_s"], kind="stable")
     last = ordered.groupby("episode").tail(1)
     picks = [(f"{h:g} m", ordered[ordered.r_z < h].groupby("episode").head(1)) for h in altitudes]
     for label, at in picks + [("touchdown", last)]:
@@ -68,7 +68,7 @@ def main() -> None:
             raise UserError(f"--episodes must be between 1 and {plan.TEST_EPISODES:,}, got {args.episodes}")
         controller = load_controller(exp, parse_policy(args.policy), args.results_dir, 0)
         paths = evaluation.trajectories(exp.sim, controller, args.episodes, plan.TEST_SEED,
-                                             of=plan.TEST_EPISODES)
+                                        of=plan.TEST_EPISODES)
     except UserError as err:
         fail(str(err))
     table = profile(paths, sorted(args.altitudes, reverse=True))

@@ -291,6 +291,7 @@ class LanderSim:
         if self.path is None:
             return physics.velocity_glideslope_deg(v)
         count, height = self.path_count[episode], self.spec.reward.glideslope_ref_height_m
+
         def paths(slots):  # (N, K, 3), oldest first
             return self.path[:, slots].transpose(0, 1)
 
