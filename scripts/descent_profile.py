@@ -6,9 +6,10 @@ flies the first EPISODES of the experiment's 10,000 test episodes with the commi
 (results/EXPERIMENT/POLICY/policy.pt; `drdv` for DR/DV) and prints, as the lander first
 descends through each altitude and at touchdown, the mean and spread of its downrange and
 crossrange position, its mean distance from the target's vertical, and its mean lateral
-velocity. The Mars shaping field aims at 15 m above the target and is vertical below it
-(paper, eq. vtarg1c), so a row at 15 m near zero and a larger one at touchdown says the
-offset is made in the last 15 m.
+velocity, its mean vertical velocity and its mean error against the shaping field's target
+velocity |v - v_targ| (what the tracking penalty charges, 0.01 per m/s and step). The Mars
+shaping field aims at 15 m above the target and is vertical below it (paper, eq. vtarg1c), so
+a row at 15 m near zero and a larger one at touchdown says the offset is made in the last 15 m.
 """
 
 from __future__ import annotations
@@ -30,10 +31,27 @@ def fail(message: str) -> None:
     raise SystemExit(2)
 
 
-def profile(paths: pd.DataFrame, altitudes: list[float]) -> pd.DataFrame:
-    """Per altitude (and "touchdown"): mean / sd of x and y, mean horizontal distance, mean vx, vy
-    over the episodes of `paths` (evaluation.trajectories' table), each taken at the first
-    navigation step below that altitude."""
+def tracking_error(paths: pd.DataFrame, field) -> np.ndarray:
+    """|v - v_targ| (m/s) of each row of `paths` under the shaping field `field` (a
+    sim.spec.ShapingField); v_o is the episode's speed at its first step, as the paper's v_o."""
+    import torch
+
+    from gnc_meta.sim.shaping import target_velocity
+
+    first = paths.sort_values(["episode", "t_s"], kind="stable").groupby("episode").head(1).set_index("episode")
+    v0 = np.sqrt((first[["v_x", "v_y", "v_z"]] ** 2).sum(axis=1))
+    r = torch.tensor(paths[["r_x", "r_y", "r_z"]].to_numpy())
+    v = torch.tensor(paths[["v_x", "v_y", "v_z"]].to_numpy())
+    v_targ, _ = target_velocity(r, v, torch.tensor(v0.loc[paths.episode].to_numpy()), field)
+    return (v - v_targ).norm(dim=-1).numpy()
+
+
+def profile(paths: pd.DataFrame, altitudes: list[float], field=None) -> pd.DataFrame:
+    """Per altitude (and "touchdown"): mean / sd of x and y, mean horizontal distance, mean vx, vy,
+    vz over the episodes of `paths` (evaluation.trajectories' table), each taken at the first
+    navigation step below that altitude; with a shaping `field`, also the mean |v - v_targ|."""
+    if field is not None:
+        paths = paths.assign(tracking_mps=tracking_error(paths, field))
     rows = []
     ordered = paths.sort_values(["episode", "t_s"], kind="stable")
     last = ordered.groupby("episode").tail(1)
@@ -43,7 +61,8 @@ def profile(paths: pd.DataFrame, altitudes: list[float]) -> pd.DataFrame:
                      "x_mean_m": at.r_x.mean(), "x_sd_m": at.r_x.std(ddof=1),
                      "y_mean_m": at.r_y.mean(), "y_sd_m": at.r_y.std(ddof=1),
                      "horizontal_m": np.hypot(at.r_x, at.r_y).mean(),
-                     "vx_mps": at.v_x.mean(), "vy_mps": at.v_y.mean()})
+                     "vx_mps": at.v_x.mean(), "vy_mps": at.v_y.mean(), "vz_mps": at.v_z.mean(),
+                     **({"tracking_mps": at.tracking_mps.mean()} if field is not None else {})})
     return pd.DataFrame(rows)
 
 
@@ -71,7 +90,7 @@ def main() -> None:
                                         of=plan.TEST_EPISODES)
     except UserError as err:
         fail(str(err))
-    table = profile(paths, sorted(args.altitudes, reverse=True))
+    table = profile(paths, sorted(args.altitudes, reverse=True), exp.sim.shaping)
     print(f"{args.experiment} {args.policy}, test episodes 0 to {args.episodes - 1}")
     print(table.to_string(index=False, float_format=lambda v: f"{v:+.3f}"))
 

@@ -545,7 +545,7 @@ def test_descent_profile_takes_each_episode_at_its_first_step_below_each_altitud
     frames = []
     for episode, (sx, sy) in enumerate(((0.1, 0.0), (0.3, -0.2))):
         frame = pd.DataFrame({"episode": episode, "t_s": 20.0 - z, "r_z": z, "r_x": sx * (20 - z),
-                              "r_y": sy * (20 - z), "v_x": -sx, "v_y": -sy})
+                              "r_y": sy * (20 - z), "v_x": -sx, "v_y": -sy, "v_z": -1.0})
         frames.append(frame.sample(frac=1.0, random_state=episode))  # the order must not matter
     table = profile(pd.concat(frames), [15.0]).set_index("altitude")
     assert table.loc["15 m", "x_mean_m"] == pytest.approx((0.6 + 1.8) / 2)
@@ -554,6 +554,23 @@ def test_descent_profile_takes_each_episode_at_its_first_step_below_each_altitud
     assert table.loc["touchdown", "horizontal_m"] == pytest.approx((2.0 + np.hypot(6.0, 4.0)) / 2)
     assert table.loc["touchdown", "vx_mps"] == pytest.approx(-0.2)
     assert list(table["episodes"]) == [2, 2]
+
+
+def test_descent_profile_tracking_error_is_the_shaping_fields():
+    """A lander falling straight down at 2 m/s: above 15 m the field asks for exactly that (error 0);
+    below, v_hat = v - (0, 0, -1) gives t_go = z and a target speed 2 (1 - exp(-z / tau2))."""
+    import runpy
+
+    script = runpy.run_path(str(REPO / "scripts" / "descent_profile.py"))
+    z = np.array([20.0, 10.0, 5.0])
+    paths = pd.DataFrame({"episode": 0, "t_s": [0.0, 1.0, 2.0], "r_x": 0.0, "r_y": 0.0, "r_z": z,
+                          "v_x": 0.0, "v_y": 0.0, "v_z": -2.0})
+    field = experiments.get("exp1").sim.shaping
+    expected = [0.0, *(2.0 * np.exp(-z[1:] / field.tau2_s))]
+    assert script["tracking_error"](paths, field) == pytest.approx(expected, abs=1e-9)
+    table = script["profile"](paths, [15.0], field).set_index("altitude")
+    assert table.loc["15 m", "tracking_mps"] == pytest.approx(expected[1])
+    assert table.loc["touchdown", "vz_mps"] == -2.0
 
 
 def test_run_has_one_subcommand_per_experiment_with_its_options():
