@@ -11,4 +11,6 @@ experiment (gnc_meta.envs), as Gymnasium 1.x users expect:
 
 __version__ = "0.1.0"  # before the import below: modules it imports read it
 
-from gnc_meta import envs as _envs  # noqa: E402,F401  (registers the environments)
+from gnc_meta.registration import register_envs as _register_envs  # noqa: E402
+
+_register_envs()

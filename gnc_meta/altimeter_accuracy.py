@@ -25,7 +25,8 @@ import pandas as pd
 import torch
 
 from gnc_meta import io, layout
-from gnc_meta.sim.heightfield import HeightField, HeightFieldSurface
+from gnc_meta.sim.heightfield import HeightFieldSurface
+from gnc_meta.sim.surfaces import HeightField
 
 ELEVATIONS_M = (500.0, 600.0, 700.0, 800.0)
 # Paper Table tab:mm_acc: elevation -> (mean, std, max [m], miss %).

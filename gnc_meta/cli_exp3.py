@@ -99,7 +99,7 @@ def altimeter_accuracy(
 
     from gnc_meta import altimeter_accuracy as acc
     from gnc_meta.io import to_jsonable
-    from gnc_meta.sim.heightfield import HeightField
+    from gnc_meta.sim.surfaces import HeightField
 
     positive("--rays", rays)
     check_seed(seed)

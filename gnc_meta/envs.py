@@ -19,10 +19,10 @@ The simulator itself runs in float64. The reward is the sum of the two streams o
 
 Every experiment of `gnc_meta.experiments.REGISTRY` is registered as
 `gnc_meta/<Name>-v0` (mars -> gnc_meta/Mars-v0, exp1 -> gnc_meta/Exp1-v0) on
-`import gnc_meta` (`gymnasium.register_envs(gnc_meta)` keeps that import from looking
-unused); `gymnasium.make("gnc_meta/Exp1-v0")` gives the test environment of the
-experiment and `gymnasium.make("gnc_meta/Exp1-v0", train=True)` its training
-environment. `gymnasium.make_vec("gnc_meta/Exp1-v0", num_envs=n,
+`import gnc_meta` (gnc_meta.registration, which imports neither torch nor this module;
+`gymnasium.register_envs(gnc_meta)` keeps that import from looking unused);
+`gymnasium.make("gnc_meta/Exp1-v0")` gives the test environment of the experiment and
+`gymnasium.make("gnc_meta/Exp1-v0", train=True)` its training environment. `gymnasium.make_vec("gnc_meta/Exp1-v0", num_envs=n,
 vectorization_mode="vector_entry_point")` builds a `LanderVectorEnv` (the registered
 vector entry point, also the default mode; pass `autoreset_mode="same_step"` for
 same-step autoreset). `render_mode="rgb_array"` (and "human", in a matplotlib window,
@@ -45,6 +45,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from gnc_meta import experiments
+from gnc_meta.registration import env_id, register_envs
 from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim, Observation, Rows, StepOutput
 from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures
@@ -440,11 +441,6 @@ class LanderVectorEnv(VectorEnv):
 
 
 # ----- registration --------------------------------------------------------
-def env_id(experiment: str) -> str:
-    """gnc_meta/<Name>-v0 for an experiment name (mars -> gnc_meta/Mars-v0)."""
-    return f"gnc_meta/{experiment.capitalize()}-v0"
-
-
 def _lander_spec(experiment: str, train: bool) -> LanderSpec:
     exp = experiments.get(experiment)
     return exp.training_sim if train else exp.sim
@@ -461,23 +457,6 @@ def make_vector_env(experiment: str, num_envs: int, train: bool = False, render_
     return LanderVectorEnv(_lander_spec(experiment, train), num_envs, render_mode=render_mode,
                            autoreset_mode=autoreset_mode)
 
-
-def register_envs() -> list[str]:
-    """Register gnc_meta/<Name>-v0 for every experiment; ids already registered are skipped.
-    Returns the ids of all the experiments."""
-    ids = []
-    for name in experiments.REGISTRY:
-        eid = env_id(name)
-        ids.append(eid)
-        if eid in gymnasium.registry:
-            continue
-        gymnasium.register(id=eid, entry_point="gnc_meta.envs:make_env",
-                           vector_entry_point="gnc_meta.envs:make_vector_env",
-                           kwargs={"experiment": name})
-    return ids
-
-
-register_envs()
 
 __all__ = ["LanderEnv", "LanderVectorEnv", "apply_initial_state", "env_id", "make_env",
            "make_vector_env", "register_envs", "INITIAL_STATE_KEYS", "TERMINAL_KEYS"]

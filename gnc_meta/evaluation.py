@@ -27,17 +27,12 @@ import torch
 from gnc_meta import io
 from gnc_meta.errors import UserError
 from gnc_meta.guidance.base import Controller
-from gnc_meta.layout import EPISODES_FILE, MANIFEST_FILE, SUMMARY_FILE
+from gnc_meta.layout import EPISODES_FILE, MANIFEST_FILE, SUMMARY_FILE, TOUCHDOWN_HEIGHT
 from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim
 from gnc_meta.sim.reward import TERM_NAMES
 from gnc_meta.sim.spec import LanderSpec
 from gnc_meta.sim.surfaces import height_above_surface
-
-# Where the observed surface reports it (a shape model): the terminal position's height above
-# the real surface on its vertical, beside |r_f| (touchdown is z < 0, the plane through the target).
-TOUCHDOWN_HEIGHT = "touchdown_height_m"
-
 
 # Memory of one test episode, measured (peak RSS over 20,000 to 200,000 episodes): about
 # 2.2 kB of state and results, plus the stored path of the path-angle glideslope.
@@ -214,27 +209,6 @@ def save(result: Evaluation, out_dir: Path, config: dict) -> None:
     files = {EPISODES_FILE: episodes_gz, MANIFEST_FILE: io.json_text(manifest).encode(), SUMMARY_FILE: summary_text}
     with io.dir_lock(out_dir):
         io.write_set(out_dir, files, marker=SUMMARY_FILE)
-
-
-SUMMARY_STATS = ("position_m", "velocity_mps")  # what the tables read: mean / sigma / max of each
-
-
-def load_summary(out_dir: Path) -> dict | None:
-    """The saved summary of an evaluation (None if there is none); a corrupt or
-    incomplete file is a BadResultFile naming it."""
-    path = out_dir / SUMMARY_FILE
-    if not path.exists():
-        return None
-    fix = "delete it and evaluate again (gnc-meta evaluate)"
-    summary = io.read_json(path, fix)
-    number = (int, float)
-    ok = isinstance(summary, dict) and isinstance(summary.get("episodes"), int) and all(
-        isinstance(summary.get(key), dict)
-        and all(isinstance(summary[key].get(s), number) for s in ("mean", "sigma", "max"))
-        for key in SUMMARY_STATS)
-    if not ok:
-        raise io.BadResultFile(f"{path} is not an evaluation summary (a number is missing); {fix}")
-    return summary
 
 
 def trajectories(spec: LanderSpec, controller: Controller, episodes: int | list[int], seed: int,

@@ -31,6 +31,10 @@ TRAIN_MANIFEST_FILE = "train_manifest.json"
 EPISODES_FILE = "episodes.csv.gz"  # one row per test episode
 SUMMARY_FILE = "summary.json"  # what the tables read; written last, it marks a row as evaluated
 MANIFEST_FILE = "manifest.json"  # the evaluation's configuration, code version and timings
+# The summary key and episodes column, where the observed surface reports it (a shape model), of the
+# terminal position's height above the real surface on its vertical, beside |r_f|
+# (touchdown is z < 0, the plane through the target).
+TOUCHDOWN_HEIGHT = "touchdown_height_m"
 # Plots (gnc-meta plot)
 CURVE_PLOT_FILE = "learning_curve.png"
 TRAJECTORY_PLOT_FILE = "trajectories.png"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from gnc_meta import evaluation, io, layout
+from gnc_meta import io, layout
 from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import parse_policy, policy_names, sort_key
@@ -15,6 +15,27 @@ from gnc_meta.guidance.catalog import parse_policy, policy_names, sort_key
 STATS = ("mean", "sigma", "max")
 VELOCITY_SCALE = {"m/s": 1.0, "cm/s": 100.0}
 HEIGHT_STATS = ("mean", "sigma", "min", "max")  # of the touchdown height above a shape model
+
+
+SUMMARY_STATS = ("position_m", "velocity_mps")  # what the tables read: mean / sigma / max of each
+
+
+def load_summary(out_dir: Path) -> dict | None:
+    """The saved summary of an evaluation (gnc_meta.evaluation.save; None if there is none); a
+    corrupt or incomplete file is a BadResultFile naming it."""
+    path = out_dir / layout.SUMMARY_FILE
+    if not path.exists():
+        return None
+    fix = "delete it and evaluate again (gnc-meta evaluate)"
+    summary = io.read_json(path, fix)
+    number = (int, float)
+    ok = isinstance(summary, dict) and isinstance(summary.get("episodes"), int) and all(
+        isinstance(summary.get(key), dict)
+        and all(isinstance(summary[key].get(s), number) for s in ("mean", "sigma", "max"))
+        for key in SUMMARY_STATS)
+    if not ok:
+        raise io.BadResultFile(f"{path} is not an evaluation summary (a number is missing); {fix}")
+    return summary
 
 
 class NothingEvaluated(UserError, LookupError):
@@ -49,7 +70,7 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
             ("velocity", "velocity_mps", VELOCITY_SCALE[unit], f"{spec.name}: Norm of Terminal Velocity ({unit})")):
         rows = []
         for name in names:
-            summary = evaluation.load_summary(layout.row_dir(results_dir, spec.name, name))
+            summary = load_summary(layout.row_dir(results_dir, spec.name, name))
             label = (paper.labels.get(name) if paper else None) or parse_policy(name).label
             row = {"policy": name, "label": label,
                    "episodes": summary["episodes"] if summary else None}
@@ -60,7 +81,7 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
                 row["glideslope_ended"] = outcomes.get("glideslope")
             for s in STATS:
                 row[f"ours_{s}"] = summary[key][s] * scale if summary else None
-            height = (summary or {}).get(evaluation.TOUCHDOWN_HEIGHT)  # exp6: above the shape model
+            height = (summary or {}).get(layout.TOUCHDOWN_HEIGHT)  # exp6: above the shape model
             if quantity == "position" and height:
                 row.update({f"height_{s}": height[s] for s in HEIGHT_STATS})
             ref = None
@@ -92,7 +113,7 @@ def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
         seeds = layout.seeds_with(results_dir, spec.name, name, layout.SUMMARY_FILE)
         if not pid.learned or len(seeds) < 2:
             continue
-        summaries = [evaluation.load_summary(layout.seed_dir(results_dir, spec.name, name, s)) for s in seeds]
+        summaries = [load_summary(layout.seed_dir(results_dir, spec.name, name, s)) for s in seeds]
         label = (spec.paper.labels.get(name) if spec.paper else None) or pid.label
         row = {"policy": name, "label": label, "seeds": ",".join(map(str, seeds))}
         for quantity, key, scale in (("position", "position_m", 1.0), ("velocity", "velocity_mps", VELOCITY_SCALE[unit])):
@@ -151,7 +172,7 @@ def stacked_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) ->
     before the per-gate default (docs/fidelity.md): it is not what `reproduce` would train now."""
     import json
 
-    from gnc_meta.learning.train import LEGACY_TRAIN
+    from gnc_meta.learning import LEGACY_TRAIN
 
     notes = []
     for policy, row in table.frame.iterrows():

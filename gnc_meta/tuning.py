@@ -20,7 +20,8 @@ import numpy as np
 
 from gnc_meta import evaluation, io, layout
 from gnc_meta.experiments import ExperimentSpec
-from gnc_meta.guidance.drdv import DrdvConfig, DrdvController
+from gnc_meta.guidance.drdv import DrdvController
+from gnc_meta.guidance.drdv_config import DrdvConfig
 
 TUNING_SEED = 20_191_293  # not the test seed (0)
 

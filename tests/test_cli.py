@@ -7,7 +7,11 @@ from __future__ import annotations
 
 import gzip
 import json
+import shutil
+import subprocess
+import sys
 from importlib import metadata
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -31,6 +35,28 @@ def evaluated(tmp_path_factory):
     second = invoke(*args)
     return dict(results=results, out_dir=out_dir, first=first, second=second,
                 summary_first=summary_first, manifest_first=manifest_first, episodes_first=episodes_first)
+
+
+def test_table_list_and_help_run_without_torch(tmp_path):
+    """The registry, the specs it is built from, the tables and the command line import no torch
+    (1.5 to 2 s of import): `table`, `list` and `--help` run without it, on the committed
+    summaries of every experiment of the registry."""
+    committed = Path(__file__).resolve().parent.parent / "results"
+    for name in experiments.REGISTRY:
+        for src in committed.glob(f"{name}/*/*.json"):  # summary.json, train_manifest.json, ...
+            dst = tmp_path / src.relative_to(committed)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(src, dst)
+    code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli\n"
+            f"names = {list(experiments.REGISTRY)!r}\n"
+            "for args in (['list'], ['--help'], ['table', *names, '--results-dir', sys.argv[1]]):\n"
+            "    r = CliRunner().invoke(gnc_meta.cli.app, args)\n"
+            "    assert r.exit_code == 0, (args, r.output)\n"
+            "    assert args[0] != 'table' or r.output.count('paper max') >= 2 * len(names), r.output\n"
+            "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", f"torch was imported: {out.stdout[:200]}"
 
 
 def test_list():

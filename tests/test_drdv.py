@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from gnc_meta import evaluation, experiments
-from gnc_meta.guidance.drdv import DrdvConfig, DrdvController, smallest_positive_root, time_to_go
+from gnc_meta.guidance.drdv import DrdvController, smallest_positive_root, time_to_go
+from gnc_meta.guidance.drdv_config import DrdvConfig
 from gnc_meta.sim.spec import TerminationSpec, box
 
 F64 = torch.float64

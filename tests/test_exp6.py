@@ -20,7 +20,8 @@ import trimesh
 from gnc_meta import experiments
 from gnc_meta.experiments.exp6 import BENNU_RADAR, BENNU_SPC, EXP6, LIDAR_MAX_RANGE_M
 from gnc_meta.sim import mesh as mesh_mod
-from gnc_meta.sim.mesh import MeshCaster, MeshSurface, ShapeError, load_shape, mesh_caster, sha256_of
+from gnc_meta.sim.mesh import MeshCaster, ShapeError, load_shape, mesh_caster, sha256_of
+from gnc_meta.sim.surfaces import PROJECT_ROOT, MeshSurface
 from gnc_meta.sim.sensors import altimeter_readings
 from tests.cli_helpers import assert_user_error, invoke
 
@@ -108,7 +109,7 @@ def test_units_are_detected_and_converted_to_metres(tmp_path):
 def test_committed_shapes_match_their_recorded_sha256():
     for spec in (BENNU_SPC, BENNU_RADAR):
         assert sha256_of(spec.resolved_path()) == spec.sha256
-        assert spec.sha256 in (mesh_mod.PROJECT_ROOT / "data" / "shapes" / "PROVENANCE.md").read_text()
+        assert spec.sha256 in (PROJECT_ROOT / "data" / "shapes" / "PROVENANCE.md").read_text()
 
 
 @pytest.mark.parametrize("surface,pole_m", [(BENNU_SPC, 251.6), (BENNU_RADAR, 253.2)])

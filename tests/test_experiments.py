@@ -216,7 +216,7 @@ def test_asteroid_velocity_table_in_cm_per_s(tmp_path):
     result = CliRunner().invoke(app, ["evaluate", "asteroid", "--policy", "drdv", "--episodes", "50",
                                       "--results-dir", str(tmp_path)])
     assert result.exit_code == 0, (result.output, result.exception)
-    summary = evaluation.load_summary(tmp_path / "asteroid" / "drdv")
+    summary = tables.load_summary(tmp_path / "asteroid" / "drdv")
     assert summary["episodes"] == 50
     position, velocity = tables.build(ASTEROID, tmp_path)
     assert position.quantity == "position" and position.unit == "m"

@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from gnc_meta.sim import plane_stack
-from gnc_meta.sim.heightfield import HeightField, HeightFieldSurface
+from gnc_meta.sim.heightfield import HeightFieldSurface
+from gnc_meta.sim.surfaces import HeightField
 from gnc_meta.sim.sensors import RADAR_FOUR, AltimeterSpec, PointingLaw, altimeter_readings
 from gnc_meta.sim.terrain import TerrainMap
 

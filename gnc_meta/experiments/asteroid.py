@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat, paper_tables
-from gnc_meta.guidance.drdv import DrdvConfig
+from gnc_meta.guidance.drdv_config import DrdvConfig
 from gnc_meta.sim.sensors import StateFeatures
 from gnc_meta.sim.spec import (AsteroidSpec, IntegrationSpec, LanderSpec, PulsedThrust, RewardSpec, ShapingField,
                                SphericalInitialConditions, TerminationSpec, VehicleSpec, box)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from gnc_meta.guidance.drdv import DrdvConfig
+from gnc_meta.guidance.drdv_config import DrdvConfig
 from gnc_meta.sim.spec import LanderSpec
 
 

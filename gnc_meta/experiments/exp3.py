@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from gnc_meta.experiments.base import ExperimentSpec, paper_tables
-from gnc_meta.sim.heightfield import HeightField
+from gnc_meta.sim.surfaces import HeightField
 from gnc_meta.sim.sensors import RADAR_FOUR, AltimeterSpec, PointingLaw
 from gnc_meta.sim.spec import GlideslopeConstraint, InitialConditions, LanderSpec, box
 

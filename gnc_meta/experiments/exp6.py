@@ -21,7 +21,7 @@ from dataclasses import replace
 
 from gnc_meta.experiments.asteroid import ASTEROID_SIM
 from gnc_meta.experiments.base import ExperimentSpec, paper_tables
-from gnc_meta.sim.mesh import MeshSurface
+from gnc_meta.sim.surfaces import MeshSurface
 from gnc_meta.sim.sensors import LIDAR_FIVE, AltimeterSpec, PointingLaw
 from gnc_meta.sim.spec import box
 

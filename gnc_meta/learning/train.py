@@ -32,7 +32,7 @@ from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.contract import PolicyContract, observation_record
 from gnc_meta.guidance.networks import save_policy
 from gnc_meta.layout import CHECKPOINT_FILE, CURVE_FILE, POLICY_FILE, TRAIN_MANIFEST_FILE
-from gnc_meta.learning import compiled
+from gnc_meta.learning import LEGACY_TRAIN, compiled
 from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.spec import upgrade_spec_json
@@ -81,11 +81,6 @@ def load_checkpoint(path: Path) -> dict:
 
 
 BOOKKEEPING = ("checkpoint_every",)  # TrainConfig fields that do not change the result
-LEGACY_TRAIN = {"gru_init": "stacked"}
-"""Fields added since a checkpoint was written whose new default differs from what it was
-trained with: a checkpoint without them trained this way."""
-
-
 RECURRENT_ONLY = ("gru_init",)  # TrainConfig fields that do not change an MLP's training
 
 

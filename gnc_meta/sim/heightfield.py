@@ -25,33 +25,16 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
 
 import torch
 
 from gnc_meta.sim import bilinear_cast, plane_stack
+from gnc_meta.sim.surfaces import HeightField
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, read_terrain
 
 CHUNK_ELEMENTS = 1 << 18  # ray x plane (or ray x sample) elements per chunk (~1 MB arrays)
 EXACT_STEP_POSTINGS = 0.25  # exact model's marching step, in postings of horizontal travel
 BISECTION_STEPS = 40
-
-
-@dataclass(frozen=True)
-class HeightField:
-    """A terrain file (path, sha256) seen through one range model."""
-
-    path: str  # relative to the repository root, or absolute
-    sha256: str  # of the file's bytes; a different file is refused
-    target_m: tuple[float, float, float] = (4000.0, 4000.0, 400.0)  # target in the DTM frame (paper)
-    model: str = "fast"  # "fast" (the paper's plane stack) | "exact" (ray cast)
-    plane_spacing_m: float = 1.0  # REFERENCE: a plane every 1 m
-    max_range_m: float = 10_000.0  # REFERENCE: ranges clipped to [0, 10 000] m
-    cover_m: tuple[float, float, float, float] | None = None  # DTM-frame (x0, x1, y0, y1) the map must cover
-
-    def __post_init__(self):
-        if self.model not in ("fast", "exact"):
-            raise ValueError(f"HeightField.model must be 'fast' or 'exact', got {self.model!r}")
 
 
 class HeightFieldSurface:

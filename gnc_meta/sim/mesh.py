@@ -1,9 +1,9 @@
 """Shape-model surfaces (experiment 6): a closed triangle mesh of the asteroid that LIDAR
 beams are cast on, exactly (every facet is tested; no nearest-vertex approximation).
 
-* `MeshSurface` is the frozen spec: the shape file's path (relative to the project root),
-  its sha256, its units and the mean radius it is stated to have. Specs never hold arrays,
-  so a manifest or a policy contract traces the exact file.
+* `MeshSurface` (gnc_meta.sim.surfaces) is the frozen spec: the shape file's path (relative to
+  the project root), its sha256, its units and the mean radius it is stated to have. Specs never
+  hold arrays, so a manifest or a policy contract traces the exact file.
 * `load_shape` reads a file through trimesh (OBJ, PLY, STL; a PDS .tab is OBJ syntax),
   converts it to metres (km -> m, checked against the stated mean radius) and refuses a
   mesh that is not watertight: a ray could pass through a hole.
@@ -25,16 +25,14 @@ from __future__ import annotations
 import hashlib
 import math
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from gnc_meta.errors import UserError
+from gnc_meta.sim.surfaces import UNIT_SCALES, MeshSurface
 
-PROJECT_ROOT = Path(__file__).resolve().parents[2]  # data/shapes/ lives here in a checkout
-UNIT_SCALES = {"m": 1.0, "km": 1000.0}  # metres per file unit
 RADIUS_TOLERANCE = 0.25  # a model's mean radius must be within 25 % of the stated one
 FILE_TYPES = {".obj": "obj", ".tab": "obj", ".ply": "ply", ".stl": "stl", ".off": "off"}
 BACKENDS = ("embree", "torch", "trimesh")  # trimesh: its default intersector (needs rtree; benchmarks)
@@ -43,24 +41,6 @@ TORCH_PAIRS_PER_CHUNK = 1_000_000  # ray-facet pairs per torch chunk (24 MB per 
 
 class ShapeError(UserError, ValueError):
     """A shape model that is missing, unreadable, open, in the wrong units or not the one recorded."""
-
-
-@dataclass(frozen=True)
-class MeshSurface:
-    """A shape-model file as the surface beams hit, placed with its pole at the target."""
-
-    path: str  # relative to the project root, or absolute
-    sha256: str  # of the file's bytes, as committed (data/shapes/PROVENANCE.md)
-    units: str = "km"  # "km" | "m" | "auto" (the one that gives a radius closest to the stated one)
-    mean_radius_m: float = 245.0  # stated mean vertex radius [m] (Bennu: 244.9 m, SPC v20)
-
-    def __post_init__(self):
-        if self.units not in (*UNIT_SCALES, "auto"):
-            raise ValueError(f"MeshSurface.units must be 'km', 'm' or 'auto', got {self.units!r}")
-
-    def resolved_path(self) -> Path:
-        path = Path(self.path)
-        return path if path.is_absolute() else PROJECT_ROOT / path
 
 
 def sha256_of(path: Path) -> str:

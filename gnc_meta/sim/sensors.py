@@ -12,10 +12,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-
-import torch
+from typing import TYPE_CHECKING
 
 from gnc_meta.sim.surfaces import FlatPlane
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,8 @@ class BeamPattern:
 
     def directions(self, boresight: torch.Tensor) -> torch.Tensor:
         """Unit beam directions (N, K, 3) about unit boresights (N, 3)."""
+        import torch
+
         b = boresight
         ref = torch.zeros_like(b)
         near_x = b[:, 0].abs() > 0.9
@@ -82,6 +86,8 @@ class PointingLaw:
 
     def boresight(self, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """Unit boresights (N, 3) for positions r and velocities v (N, 3)."""
+        import torch
+
         offset = torch.tensor(self.offset, dtype=r.dtype, device=r.device)
         if self.kind == "velocity":
             speed = v.norm(dim=-1, keepdim=True)
@@ -115,6 +121,8 @@ class AltimeterSpec:
 
 def altimeter_readings(spec: AltimeterSpec, surface, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """[ranges (K) [m], Doppler -d.v (K) [m/s]] (N, 2K) of beams from r with velocity v (N, 3)."""
+    import torch
+
     d = spec.beams.directions(spec.pointing.boresight(r, v))  # (N, K, 3)
     ranges, hit = surface.ray_cast(r, d)
     ranges = torch.where(hit, ranges.clamp(max=spec.max_range_m), torch.full_like(ranges, spec.max_range_m))

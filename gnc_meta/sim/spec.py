@@ -10,10 +10,12 @@ and is listed in docs/fidelity.md.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-
-import torch
+from typing import TYPE_CHECKING
 
 from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -33,8 +35,11 @@ class UniformBox:
     def dim(self) -> int:
         return len(self.low)
 
-    def sample(self, n: int, generator: torch.Generator, dtype=torch.float64) -> torch.Tensor:
-        """(n, dim) draws, from `generator` only (never the global RNG)."""
+    def sample(self, n: int, generator: torch.Generator, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """(n, dim) draws, from `generator` only (never the global RNG); float64 unless `dtype`."""
+        import torch  # here, not at the top: the experiment registry is built without torch
+
+        dtype = torch.float64 if dtype is None else dtype
         low = torch.tensor(self.low, dtype=dtype)
         high = torch.tensor(self.high, dtype=dtype)
         u = torch.rand(n, self.dim, generator=generator, dtype=dtype)
@@ -66,7 +71,7 @@ class InitialConditions:
     velocity_mps: UniformBox = box((-70, -10), (-30, 30), (-90, -70))
     mass_kg: UniformBox = box((1800, 2200))
 
-    def sample(self, n: int, generator: torch.Generator, dtype=torch.float64):
+    def sample(self, n: int, generator: torch.Generator, dtype: torch.dtype | None = None):
         """(r (n, 3), v (n, 3), m (n,)), drawn in this order."""
         r = self.position_m.sample(n, generator, dtype)
         v = self.velocity_mps.sample(n, generator, dtype)
@@ -90,9 +95,10 @@ class SphericalInitialConditions:
     speed_mps: tuple[float, float] = (0.05, 0.10)  # 5 to 10 cm/s
     mass_kg: tuple[float, float] = (450.0, 500.0)
 
-    def sample(self, n: int, generator: torch.Generator, dtype=torch.float64):
+    def sample(self, n: int, generator: torch.Generator, dtype: torch.dtype | None = None):
         u = box(self.distance_m, self.polar_deg, self.azimuth_deg, self.heading_error_deg,
                 self.speed_mps, self.mass_kg, (0.0, 360.0)).sample(n, generator, dtype)
+        import torch
         d, th, ph, psi = u[:, 0], torch.deg2rad(u[:, 1]), torch.deg2rad(u[:, 2]), torch.deg2rad(u[:, 3])
         speed, m, around = u[:, 4], u[:, 5], torch.deg2rad(u[:, 6])
         los = -torch.stack([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()], -1)  # unit, towards target

@@ -9,17 +9,23 @@ Surface specs are frozen data (a terrain's or mesh's path and sha256, never its
 arrays), turned into a Surface by `make_surface`. `FlatPlane` is both: the trivial
 surface, used by the tests. A height field (exp3, DTM) or a mesh (exp6, Bennu) is
 one more spec class and one entry in `SURFACES`.
+
+The specs import nothing heavy (no torch): the experiment registry is built from them, and
+`gnc-meta table` or `list` should not pay for torch. Their Surfaces live in
+gnc_meta.sim.heightfield and gnc_meta.sim.mesh, imported when one is made.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Protocol
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
-from gnc_meta.sim.heightfield import HeightField, surface_for
-from gnc_meta.sim.mesh import MeshSurface, mesh_caster
+PROJECT_ROOT = Path(__file__).resolve().parents[2]  # data/shapes/ lives here in a checkout
+UNIT_SCALES = {"m": 1.0, "km": 1000.0}  # metres per file unit of a shape model
 
 
 class Surface(Protocol):
@@ -34,6 +40,8 @@ class FlatPlane:
     height_m: float = 0.0
 
     def ray_cast(self, origins: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        import torch
+
         dz = directions[..., 2]  # (N, K)
         gap = self.height_m - origins[:, None, 2]  # (N, 1): plane height above the origin
         along = gap / torch.where(dz == 0, torch.ones_like(dz), dz)
@@ -41,9 +49,56 @@ class FlatPlane:
         return torch.where(hit, along, torch.full_like(along, float("inf"))), hit
 
 
+@dataclass(frozen=True)
+class HeightField:
+    """A terrain file (path, sha256) seen through one range model."""
+
+    path: str  # relative to the repository root, or absolute
+    sha256: str  # of the file's bytes; a different file is refused
+    target_m: tuple[float, float, float] = (4000.0, 4000.0, 400.0)  # target in the DTM frame (paper)
+    model: str = "fast"  # "fast" (the paper's plane stack) | "exact" (ray cast)
+    plane_spacing_m: float = 1.0  # REFERENCE: a plane every 1 m
+    max_range_m: float = 10_000.0  # REFERENCE: ranges clipped to [0, 10 000] m
+    cover_m: tuple[float, float, float, float] | None = None  # DTM-frame (x0, x1, y0, y1) the map must cover
+
+    def __post_init__(self):
+        if self.model not in ("fast", "exact"):
+            raise ValueError(f"HeightField.model must be 'fast' or 'exact', got {self.model!r}")
+
+
+@dataclass(frozen=True)
+class MeshSurface:
+    """A shape-model file as the surface beams hit, placed with its pole at the target."""
+
+    path: str  # relative to the project root, or absolute
+    sha256: str  # of the file's bytes, as committed (data/shapes/PROVENANCE.md)
+    units: str = "km"  # "km" | "m" | "auto" (the one that gives a radius closest to the stated one)
+    mean_radius_m: float = 245.0  # stated mean vertex radius [m] (Bennu: 244.9 m, SPC v20)
+
+    def __post_init__(self):
+        if self.units not in (*UNIT_SCALES, "auto"):
+            raise ValueError(f"MeshSurface.units must be 'km', 'm' or 'auto', got {self.units!r}")
+
+    def resolved_path(self) -> Path:
+        path = Path(self.path)
+        return path if path.is_absolute() else PROJECT_ROOT / path
+
+
+def _height_field(spec: HeightField) -> Surface:
+    from gnc_meta.sim.heightfield import surface_for
+
+    return surface_for(spec)
+
+
+def _mesh(spec: MeshSurface) -> Surface:
+    from gnc_meta.sim.mesh import mesh_caster
+
+    return mesh_caster(spec)
+
+
 SURFACES: dict[type, Callable[[object], Surface]] = {FlatPlane: lambda spec: spec}
-SURFACES[MeshSurface] = mesh_caster  # exp6: a shape model (gnc_meta.sim.mesh)
-SURFACES[HeightField] = surface_for  # exp3: a DTM height field (gnc_meta.sim.heightfield)
+SURFACES[MeshSurface] = _mesh  # exp6: a shape model (gnc_meta.sim.mesh)
+SURFACES[HeightField] = _height_field  # exp3: a DTM height field (gnc_meta.sim.heightfield)
 
 
 def make_surface(spec) -> Surface:
