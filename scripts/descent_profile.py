@@ -33,16 +33,19 @@ def fail(message: str) -> None:
 
 def tracking_error(paths: pd.DataFrame, field) -> np.ndarray:
     """|v - v_targ| (m/s) of each row of `paths` under the shaping field `field` (a
-    sim.spec.ShapingField); v_o is the episode's speed at its first step, as the paper's v_o."""
+    sim.spec.ShapingField); v_o is the field's fixed speed, or else the episode's speed at its
+    first step (the paper's v_o, as gnc_meta.sim.state.derive sets it)."""
     import torch
 
     from gnc_meta.sim.shaping import target_velocity
 
     first = paths.sort_values(["episode", "t_s"], kind="stable").groupby("episode").head(1).set_index("episode")
-    v0 = np.sqrt((first[["v_x", "v_y", "v_z"]] ** 2).sum(axis=1))
+    v0 = np.sqrt((first[["v_x", "v_y", "v_z"]] ** 2).sum(axis=1)).loc[paths.episode].to_numpy()
+    if field.v0_mps is not None:
+        v0 = np.full_like(v0, field.v0_mps)
     r = torch.tensor(paths[["r_x", "r_y", "r_z"]].to_numpy())
     v = torch.tensor(paths[["v_x", "v_y", "v_z"]].to_numpy())
-    v_targ, _ = target_velocity(r, v, torch.tensor(v0.loc[paths.episode].to_numpy()), field)
+    v_targ, _ = target_velocity(r, v, torch.tensor(v0), field)
     return (v - v_targ).norm(dim=-1).numpy()
 
 

@@ -96,9 +96,10 @@ class SphericalInitialConditions:
     mass_kg: tuple[float, float] = (450.0, 500.0)
 
     def sample(self, n: int, generator: torch.Generator, dtype: torch.dtype | None = None):
+        import torch
+
         u = box(self.distance_m, self.polar_deg, self.azimuth_deg, self.heading_error_deg,
                 self.speed_mps, self.mass_kg, (0.0, 360.0)).sample(n, generator, dtype)
-        import torch
         d, th, ph, psi = u[:, 0], torch.deg2rad(u[:, 1]), torch.deg2rad(u[:, 2]), torch.deg2rad(u[:, 3])
         speed, m, around = u[:, 4], u[:, 5], torch.deg2rad(u[:, 6])
         los = -torch.stack([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()], -1)  # unit, towards target
