@@ -154,7 +154,8 @@ def table(
     csv: bool = typer.Option(False, "--csv", help="Write RESULTS_DIR/<experiment>/table.csv, table.tex and "
                              "table_manifest.json (and table_seeds.csv with --seeds)."),
     seeds: bool = typer.Option(False, "--seeds", help="Also show, for rows trained with several seeds, the mean "
-                               "and max over training seeds of each statistic (the table's row is seed 0)."),
+                               "and max over training seeds of each statistic, and how many of each seed's cells are at or below "
+                               "the paper's (the table's row is seed 0)."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Print the paper's tables for an experiment (terminal |r| and |v|: mean, sigma, max) with
@@ -188,6 +189,10 @@ def print_seed_spread(spec, results_dir: Path, csv: bool = False) -> None:
                              f"{tables.fmt(row[f'{quantity}_{stat}_over_seeds_max'], decimals)}")
         rich_table.add_row(row["label"], row["seeds"], *cells)
     console.print(rich_table)
+    if "paper_cells" in spread.columns:
+        matches = "; ".join(f"{row['label']} {tables.fmt_paper_cells(row)}" for _, row in spread.iterrows())
+        console.print(f"cells at or below the paper's (mean and max of |r_f| and |v_f|), seed by seed: {matches}",
+                      highlight=False)
     if csv:
         console.print(f"wrote {tables.write_seed_spread(spec, spread, results_dir)}")
 

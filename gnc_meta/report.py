@@ -100,13 +100,18 @@ def section(spec: ExperimentSpec, results_dir: Path, out_dir: Path) -> Section:
 
     spread = tables.seed_spread(spec, results_dir)
     if not spread.empty:
+        with_paper = "paper_cells" in spread.columns
         h += ["<h3>Spread across training seeds (mean / max over seeds)</h3>", "<table>",
-              "<tr><th>policy</th><th>seeds</th><th>|r_f| μ</th><th>|r_f| max</th><th>|v_f| μ</th><th>|v_f| max</th></tr>"]
+              "<tr><th>policy</th><th>seeds</th><th>|r_f| μ</th><th>|r_f| max</th><th>|v_f| μ</th><th>|v_f| max</th>"
+              + ("<th>≤ paper, per seed</th>" if with_paper else "") + "</tr>"]
         m += ["### Spread across training seeds (mean / max over seeds)", "",
-              "| policy | seeds | \\|r_f\\| μ | \\|r_f\\| max | \\|v_f\\| μ | \\|v_f\\| max |", "|---|---|---|---|---|---|"]
+              "| policy | seeds | \\|r_f\\| μ | \\|r_f\\| max | \\|v_f\\| μ | \\|v_f\\| max |"
+              + (" ≤ paper, per seed |" if with_paper else ""), "|---|---|---|---|---|---|" + ("---|" if with_paper else "")]
         for _, row in spread.iterrows():
             cells = [f"{tables.fmt(row[f'{q}_{s}_over_seeds_mean'], 2)} / {tables.fmt(row[f'{q}_{s}_over_seeds_max'], 2)}"
                      for q in ("position", "velocity") for s in tables.SPREAD_STATS]
+            if with_paper:
+                cells.append(tables.fmt_paper_cells(row))
             h.append(f"<tr><td>{_e(row['label'])}</td><td>{_e(row['seeds'])}</td>"
                      + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
             m.append(f"| {row['label']} | {row['seeds']} | " + " | ".join(cells) + " |")

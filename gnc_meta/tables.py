@@ -102,10 +102,39 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
 SPREAD_STATS = ("mean", "max")  # the statistics whose spread across training seeds is shown
 
 
+def printed_decimals(value: float) -> int:
+    """Decimals of a paper number as we store it (at least 1: 1.00 is stored as 1.0)."""
+    text = repr(float(value))
+    return max(len(text.split(".")[1]), 1) if "." in text and "e" not in text else 1
+
+
+def at_or_below_paper(ours: float, paper: float) -> bool:
+    """A cell matches the paper when ours, rounded to the paper's printed decimals, is no larger
+    (../shared/tools/paper_gap.py's rule)."""
+    return round(ours, printed_decimals(paper)) <= paper
+
+
+def paper_cells(spec: ExperimentSpec, name: str, summary: dict) -> tuple[int, int]:
+    """(cells at or below the paper, cells the paper prints) of one evaluation of row `name`:
+    the mean and max of |r_f| and |v_f| (SPREAD_STATS), in the paper's units."""
+    paper = spec.paper
+    hits = total = 0
+    for refs, key, scale in ((paper.position_m if paper else {}, "position_m", 1.0),
+                             (paper.velocity if paper else {}, "velocity_mps",
+                              VELOCITY_SCALE[paper.velocity_unit] if paper else 1.0)):
+        ref = refs.get(name)
+        for stat in SPREAD_STATS if ref else ():
+            total += 1
+            hits += at_or_below_paper(summary[key][stat] * scale, getattr(ref, stat))
+    return hits, total
+
+
 def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
     """One row per learned policy with more than one evaluated training seed: for |r_f| (m)
     and |v_f| (the table's unit), the mean and the max over seeds of each test statistic.
-    Columns: label, seeds, then <quantity>_<stat>_over_seeds_<mean|max>."""
+    Columns: label, seeds, then <quantity>_<stat>_over_seeds_<mean|max>, then (where the paper
+    has the row) paper_cells: per seed, how many of its paper_cells_of cells (mean and max of
+    |r_f| and |v_f|) are at or below the paper's, e.g. "2,4,1"."""
     unit = spec.paper.velocity_unit if spec.paper else "m/s"
     rows = []
     for name in evaluated_policies(results_dir, spec.name):
@@ -121,6 +150,10 @@ def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
                 values = pd.Series([summary[key][stat] * scale for summary in summaries])
                 row[f"{quantity}_{stat}_over_seeds_mean"] = values.mean()
                 row[f"{quantity}_{stat}_over_seeds_max"] = values.max()
+        counts = [paper_cells(spec, name, summary) for summary in summaries]
+        if counts[0][1]:
+            row["paper_cells"] = ",".join(str(hits) for hits, _ in counts)
+            row["paper_cells_of"] = counts[0][1]
         rows.append(row)
     return pd.DataFrame(rows).set_index("policy") if rows else pd.DataFrame()
 
@@ -188,6 +221,12 @@ def stacked_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) ->
 
 def fmt(value, decimals: int) -> str:
     return "--" if value is None or pd.isna(value) else f"{value:.{decimals}f}"
+
+
+def fmt_paper_cells(row) -> str:
+    """A seed_spread row's per-seed matches, "2,4,1 of 4" ("--" where the paper has no row)."""
+    matched = row.get("paper_cells")
+    return f"{matched} of {int(row['paper_cells_of'])}" if isinstance(matched, str) else "--"
 
 
 def fmt_percent(fraction) -> str:

@@ -228,3 +228,27 @@ def test_asteroid_velocity_table_in_cm_per_s(tmp_path):
     assert row["paper_mean"] == ASTEROID.paper.velocity["drdv"].mean
     assert math.isclose(position.frame.loc["drdv", "ours_mean"], summary["position_m"]["mean"], rel_tol=1e-12)
     assert velocity.decimals == 1
+
+
+@pytest.mark.parametrize("name", [n for n in ALL if REGISTRY[n].paper is not None])
+def test_paper_cells_compare_at_the_printed_decimals(name):
+    """A summary equal to the paper's row matches all four cells (mean and max of |r_f| and
+    |v_f|); one above it in one cell by more than half the paper's last printed digit matches
+    three; one above it by less than half that digit still matches all four."""
+    spec = REGISTRY[name]
+    paper = spec.paper
+    unit_scale = tables.VELOCITY_SCALE[paper.velocity_unit]
+    assert tables.printed_decimals(1.16) == 2 and tables.printed_decimals(0.3) == 1 == tables.printed_decimals(2.0)
+    for policy in set(paper.position_m) & set(paper.velocity):
+        r, v = paper.position_m[policy], paper.velocity[policy]
+        digit_r, digit_v = 10.0 ** -tables.printed_decimals(r.max), 10.0 ** -tables.printed_decimals(v.mean)
+
+        def summary(dr_max=0.0, dv_mean=0.0):
+            return {"position_m": {"mean": r.mean, "sigma": r.sigma, "max": r.max + dr_max},
+                    "velocity_mps": {"mean": (v.mean + dv_mean) / unit_scale, "sigma": v.sigma / unit_scale,
+                                     "max": v.max / unit_scale}}
+        assert tables.paper_cells(spec, policy, summary()) == (4, 4)
+        assert tables.paper_cells(spec, policy, summary(0.4 * digit_r, 0.4 * digit_v)) == (4, 4)
+        assert tables.paper_cells(spec, policy, summary(dr_max=0.6 * digit_r)) == (3, 4)
+        assert tables.paper_cells(spec, policy, summary(dv_mean=0.6 * digit_v)) == (3, 4)
+    assert tables.paper_cells(spec, "no-such-row", summary()) == (0, 0)
