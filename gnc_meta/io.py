@@ -15,6 +15,7 @@ import os
 import platform
 import re
 import subprocess
+import sys
 import tempfile
 import time
 from importlib import metadata
@@ -276,5 +277,23 @@ def environment() -> dict[str, Any]:
             versions[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             versions[pkg] = None
-    return {"python": platform.python_version(), "platform": platform.platform(),
-            "cpus": os.cpu_count(), "packages": versions}
+    env = {"python": platform.python_version(), "platform": platform.platform(),
+           "cpus": os.cpu_count(), "cpu": cpu_model(), "packages": versions}
+    torch = sys.modules.get("torch")  # never imported here: `table` writes manifests without it
+    if torch is not None:
+        # The kernels torch and MKL pick for this CPU set the last bits of float32 results: a
+        # learned row re-evaluated on another kind of CPU agrees to float tolerance, not byte
+        # for byte (docs/findings.md, "Another CPU").
+        env["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    return env
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo; elsewhere platform.processor())."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"

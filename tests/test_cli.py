@@ -91,6 +91,8 @@ def test_evaluate_writes_results(evaluated):
     for key in ("wall_s", "episodes_per_s", "env_steps", "env_steps_per_s"):
         assert key in timing, key
     assert timing["wall_s"] > 0 and timing["env_steps"] > 0
+    # The CPU and the kernels torch picked for it: another kind of CPU changes the last bits.
+    assert manifest["environment"]["cpu"] and manifest["environment"]["torch_cpu_capability"]
 
 
 def test_evaluate_is_reproducible(evaluated):
