@@ -343,7 +343,8 @@ STEPS = typer.Option(None, "--steps", help="The GRU (meta-RL) policy whose recur
 POLICY = typer.Option(None, "--policy", help="mlp (the paper's RL), gru (with --steps) or drdv.")
 RESUME = typer.Option(False, "--resume", help="Continue an interrupted training from its last checkpoint.")
 RESTART = typer.Option(False, "--restart", help="Discard an existing checkpoint and train from scratch.")
-THREADS = typer.Option(1, "--threads", help="Torch CPU threads (1 is fastest for these small networks).")
+THREADS = typer.Option(1, "--threads", help="Torch CPU threads (1 is fastest for these small networks). "
+                       "--resume keeps the count the training started with, for an exact resume.")
 EVAL_EPISODES = typer.Option(10_000, "--eval-episodes", help="Test episodes after training (the paper: 10,000).")
 
 

@@ -159,6 +159,32 @@ def test_interruptions_at_any_point_resume_bit_for_bit(tmp_path, monkeypatch, re
     assert_same_training(tmp_path, reference)
 
 
+def test_a_resume_runs_with_the_trainings_own_thread_count(tmp_path):
+    """Started with one torch thread, crashed, resumed from a process using two: the resume
+    says it runs with one (on some CPUs the matrix products' last bits depend on the count)
+    and gives the one-thread uninterrupted run bit for bit; the caller's count is restored."""
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        reference = tmp_path / "reference"
+        train_tiny(reference)
+
+        def crash(row):
+            if row["update"] == 20:
+                raise RuntimeError("power cut")
+
+        interrupted = tmp_path / "interrupted"
+        with pytest.raises(RuntimeError, match="power cut"):
+            train_tiny(interrupted, cfg=replace(TINY, checkpoint_every=5), on_update=crash)
+        torch.set_num_threads(2)
+        with pytest.warns(UserWarning, match="resuming with 1 torch thread"):
+            train_tiny(interrupted, cfg=replace(TINY, checkpoint_every=5), resume=True)
+        assert torch.get_num_threads() == 2
+        assert_same_training(interrupted, reference)
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_a_short_training_killed_before_its_first_checkpoint(tmp_path):
     """Killed before its first checkpoint (a minute, or checkpoint_every updates): --resume
     says there is nothing to resume."""

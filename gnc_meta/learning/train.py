@@ -18,6 +18,7 @@ import os
 import signal
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -163,8 +164,24 @@ def train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, r
     if resume and not ckpt_path.exists():  # checked before any directory is made
         raise _nothing_to_resume(ckpt_path)
     io.ensure_dir(out_dir)
-    with io.dir_lock(out_dir):
-        return _train(spec, policy, cfg, seed, out_dir, resume, restart, on_update)
+    threads = torch.get_num_threads()  # a resume may pin the training's own count: restored after
+    try:
+        with io.dir_lock(out_dir):
+            return _train(spec, policy, cfg, seed, out_dir, resume, restart, on_update)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def pin_threads(recorded: int | None) -> None:
+    """Resume with the thread count the training ran with (`recorded`, from its checkpoint): on
+    some CPUs the matrix products' last bits depend on it, and a resume must give the
+    uninterrupted run bit for bit. Says so when that overrides the caller's count."""
+    if recorded is None or recorded == torch.get_num_threads():
+        return
+    warnings.warn(f"resuming with {recorded} torch thread(s), as this training ran, not "
+                  f"{torch.get_num_threads()}: on some CPUs the thread count changes the last bits of the "
+                  "results, and a resumed training must equal an uninterrupted one", stacklevel=3)
+    torch.set_num_threads(recorded)
 
 
 def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, out_dir: Path,
@@ -196,6 +213,7 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
             raise CheckpointError(
                 f"an unfinished training exists at {ckpt_path} (update {existing['update']}); "
                 "pass --resume to continue it or --restart to start over")
+        pin_threads(existing.get("threads"))  # checkpoints before the field: the caller's count
         ppo.load_state_dict(existing["ppo"])
         sim_gen.set_state(existing["sim_gen"])
         action_gen.set_state(existing["action_gen"])
@@ -215,7 +233,8 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
         wall = wall_before + time.perf_counter() - t0
         state = {"format": "gnc-meta-checkpoint-1", "identity": identity, "ppo": ppo.state_dict(),
                  "sim_gen": sim_gen.get_state(), "action_gen": action_gen.get_state(),
-                 "update": update, "curve": curve, "wall_s": wall, "finished": finished}
+                 "update": update, "curve": curve, "wall_s": wall, "finished": finished,
+                 "threads": torch.get_num_threads()}
         io.atomic_write(ckpt_path, lambda p: torch.save(state, p))
         frame = pd.DataFrame(curve)
         io.atomic_write(out_dir / CURVE_FILE, lambda p: frame.to_csv(p, index=False, float_format="%.6g"))
