@@ -285,6 +285,7 @@ def environment() -> dict[str, Any]:
         # learned row re-evaluated on another kind of CPU agrees to float tolerance, not byte
         # for byte (docs/findings.md, "Another CPU").
         env["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+        env["torch_threads"] = torch.get_num_threads()  # on some CPUs it too sets the last bits
     return env
 
 

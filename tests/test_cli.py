@@ -93,6 +93,7 @@ def test_evaluate_writes_results(evaluated):
     assert timing["wall_s"] > 0 and timing["env_steps"] > 0
     # The CPU and the kernels torch picked for it: another kind of CPU changes the last bits.
     assert manifest["environment"]["cpu"] and manifest["environment"]["torch_cpu_capability"]
+    assert manifest["environment"]["torch_threads"] == 1  # evaluate's default --threads
 
 
 def test_evaluate_is_reproducible(evaluated):
