@@ -57,6 +57,7 @@ from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.guidance.networks import policy_sizes, value_sizes
 from gnc_meta.learning import compiled
 from gnc_meta.learning.ppo import PPO, collect, lander_factory
+from gnc_meta.io import cpu_model
 from gnc_meta.layout import CURVE_FILE
 from gnc_meta.learning.train import concurrent_update, config_for, load_checkpoint
 from gnc_meta.sim.lander import LanderSim
@@ -313,16 +314,6 @@ def hms(seconds: float) -> str:
     h, rem = divmod(int(round(seconds)), 3600)
     m, s = divmod(rem, 60)
     return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s"
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def machine_info() -> str:

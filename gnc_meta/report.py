@@ -44,11 +44,11 @@ def _e(text) -> str:
 
 
 def _worse(ours, paper) -> bool:
-    """Ours is worse where it is above the paper's value (every statistic: lower is better);
-    the paper prints one decimal, so equal at its precision is not worse."""
+    """Ours is worse where it is above the paper's value at the paper's printed precision
+    (every statistic: lower is better)."""
     if ours is None or paper is None or ours != ours or paper != paper:
         return False
-    return round(ours, 1 if paper == round(paper, 1) else 2) > paper
+    return not tables.at_or_below_paper(ours, paper)
 
 
 def _rel(path: Path, start: Path) -> str:

@@ -118,10 +118,11 @@ def paper_cells(spec: ExperimentSpec, name: str, summary: dict) -> tuple[int, in
     """(cells at or below the paper, cells the paper prints) of one evaluation of row `name`:
     the mean and max of |r_f| and |v_f| (SPREAD_STATS), in the paper's units."""
     paper = spec.paper
+    if paper is None:
+        return 0, 0
     hits = total = 0
-    for refs, key, scale in ((paper.position_m if paper else {}, "position_m", 1.0),
-                             (paper.velocity if paper else {}, "velocity_mps",
-                              VELOCITY_SCALE[paper.velocity_unit] if paper else 1.0)):
+    for refs, key, scale in ((paper.position_m, "position_m", 1.0),
+                             (paper.velocity, "velocity_mps", VELOCITY_SCALE[paper.velocity_unit])):
         ref = refs.get(name)
         for stat in SPREAD_STATS if ref else ():
             total += 1
