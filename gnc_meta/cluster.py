@@ -11,13 +11,14 @@ soon as their evaluations are done (they take a second). Ray is an optional extr
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from gnc_meta import experiments, layout, plan, stages
+from gnc_meta import experiments, io, layout, plan, stages
 from gnc_meta.errors import UserError
 from gnc_meta.guidance.catalog import parse_policy
 
@@ -88,10 +89,31 @@ def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
             shutil.copy2(layout.tuning_path(results_dir, spec.name), layout.tuning_path(scratch, spec.name))
         stages.evaluate_row(spec, pid, step.episodes, plan.TEST_SEED, scratch, train_seed=step.seed)
         again = (copy / layout.SUMMARY_FILE).read_bytes()
-    if again != (row / layout.SUMMARY_FILE).read_bytes():
-        raise RuntimeError(f"re-evaluated, {row / layout.SUMMARY_FILE} came out different: the code or "
-                           "the machine no longer gives the committed numbers")
+    committed = (row / layout.SUMMARY_FILE).read_bytes()
+    if again != committed:
+        where, rel = largest_difference(json.loads(committed), json.loads(again))
+        recorded = io.read_json(row / layout.MANIFEST_FILE).get("environment", {}).get("cpu") \
+            if (row / layout.MANIFEST_FILE).exists() else None
+        moved = f"largest relative difference {rel:.1e}, in {where}" if rel else "the same values, written differently"
+        raise RuntimeError(
+            f"re-evaluated, {row / layout.SUMMARY_FILE} came out different ({moved}); evaluated on "
+            f"{recorded or 'an unrecorded CPU'}, re-run on {io.cpu_model()}: "
+            "on another kind of CPU the last bits differ (docs/findings.md, 'Another CPU'), on the same "
+            "kind the code no longer gives the committed numbers")
     return "summary identical"
+
+
+def largest_difference(committed, again, where: str = "the summary") -> tuple[str, float]:
+    """The summary entry (a dotted key) whose value moved most relative to the committed value,
+    and by how much; inf where an entry appeared, vanished or is not a number."""
+    if isinstance(committed, dict) and isinstance(again, dict) and committed.keys() == again.keys():
+        inner = "" if where == "the summary" else f"{where}."
+        return max((largest_difference(committed[k], again[k], inner + k) for k in committed),
+                   key=lambda found: found[1], default=(where, 0.0))
+    if committed == again:
+        return where, 0.0
+    numbers = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (committed, again))
+    return where, abs(again - committed) / max(abs(committed), 1e-300) if numbers else float("inf")
 
 
 def _ray():

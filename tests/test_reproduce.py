@@ -3,7 +3,9 @@ training resumes from its checkpoint and ends as an uninterrupted one, bad input
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -16,7 +18,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from gnc_meta import cluster, experiments, layout, plan
+from gnc_meta import cluster, experiments, io, layout, plan
 from gnc_meta.cli import app
 from gnc_meta.errors import UserError
 
@@ -115,8 +117,16 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
     assert verify.state == "run"
     assert cluster.execute_step(verify.step, tmp_path)["note"] == "summary identical"
     summary = layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE
-    summary.write_text(summary.read_text().replace('"episodes": 100', '"episodes": 100 '))
-    with pytest.raises(RuntimeError, match="came out different"):
+    identical = summary.read_text()
+    summary.write_text(identical.replace('"episodes": 100', '"episodes": 100 '))
+    with pytest.raises(RuntimeError, match=r"came out different \(the same values, written differently\)"):
+        cluster.execute_step(verify.step, tmp_path)
+    # A moved number is named, with how far it moved and the CPUs of both evaluations.
+    values = json.loads(identical)
+    values["velocity_mps"]["sigma"] *= 1.002
+    summary.write_text(json.dumps(values, indent=2))
+    with pytest.raises(RuntimeError, match=r"difference 2\.0e-03, in velocity_mps\.sigma\); evaluated on "
+                                           rf"{re.escape(io.cpu_model())}, re-run on {re.escape(io.cpu_model())}"):
         cluster.execute_step(verify.step, tmp_path)
 
 

@@ -48,7 +48,8 @@ def smallest_positive_root(coeffs: torch.Tensor, imag_tol: float = 1e-7) -> tupl
 def depressed_quartic_roots(p: torch.Tensor, q: torch.Tensor, s: torch.Tensor):
     """Real roots of t^4 + p t^2 + q t + s = 0 by Ferrari's method, batched.
 
-    Returns (roots (N, 4), real (N,) bool mask per root). The resolvent cubic
+    Returns (roots (4, N), real (4, N) bool mask per root): root-major, so that the
+    batch is the contiguous dimension of every later operation on them. The resolvent cubic
     m^3 + p m^2 + (p^2/4 - s) m - q^2/8 = 0 always has a positive root for
     q != 0; we take its largest real root by Cardano / the trigonometric form."""
     q = torch.where(q.abs() < 1e-12, torch.full_like(q, 1e-12), q)  # Ferrari needs m != 0
@@ -72,7 +73,14 @@ def depressed_quartic_roots(p: torch.Tensor, q: torch.Tensor, s: torch.Tensor):
         for pm in (1.0, -1.0):
             roots.append((sign * root2m + pm * sd) / 2)
             real.append(d >= 0)
-    return torch.stack(roots, -1), torch.stack(real, -1)
+    return torch.stack(roots), torch.stack(real)
+
+
+def row_dot(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Row-wise dot product of (N, 3) tensors: the same sum, term by term, as
+    (x * y).sum(-1), which torch reduces several times slower over a last dimension of 3."""
+    xy = x * y
+    return xy[:, 0] + xy[:, 1] + xy[:, 2]
 
 
 def time_to_go(r: torch.Tensor, v: torch.Tensor, g: torch.Tensor, t_go_min: float) -> torch.Tensor:
@@ -88,9 +96,8 @@ def time_to_go(r: torch.Tensor, v: torch.Tensor, g: torch.Tensor, t_go_min: floa
     if g2 <= 0:
         return fallback.clamp_min(t_go_min)
     a = 0.5 * g2
-    b, c, d = -2.0 * (v * v).sum(-1), -12.0 * (v * r).sum(-1), -18.0 * (r * r).sum(-1)
-    roots, real = depressed_quartic_roots(b / a, c / a, d / a)
-    b, c, d = b.unsqueeze(-1), c.unsqueeze(-1), d.unsqueeze(-1)
+    b, c, d = -2.0 * row_dot(v, v), -12.0 * row_dot(v, r), -18.0 * row_dot(r, r)
+    roots, real = depressed_quartic_roots(b / a, c / a, d / a)  # (4, N): b, c, d broadcast
     for _ in range(4):  # Newton polish of every candidate
         f = ((a * roots * roots + b) * roots + c) * roots + d
         df = (4 * a * roots * roots + 2 * b) * roots + c
@@ -102,13 +109,13 @@ def time_to_go(r: torch.Tensor, v: torch.Tensor, g: torch.Tensor, t_go_min: floa
     scale = a * t2 * t2 + b.abs() * t2 + c.abs() * roots.abs() + d.abs()
     valid = real & (roots > 0) & (f.abs() <= 1e-7 * scale)
     candidate = torch.where(valid, roots, torch.full_like(roots, float("inf")))
-    best = candidate.amin(dim=-1)
+    best = candidate.amin(dim=0)
     # d < 0 < a guarantees a positive root; where Ferrari lost it, ask the
     # (slower, exact) companion-matrix eigenvalues for just those rows.
-    lost = ~torch.isfinite(best) & (d.squeeze(-1) < 0)
+    lost = ~torch.isfinite(best) & (d < 0)
     if bool(lost.any()):
-        coeffs = torch.stack([torch.full_like(d[lost, 0], a), torch.zeros_like(d[lost, 0]),
-                              b[lost, 0], c[lost, 0], d[lost, 0]], dim=-1)
+        coeffs = torch.stack([torch.full_like(d[lost], a), torch.zeros_like(d[lost]), b[lost], c[lost], d[lost]],
+                             dim=-1)
         best = best.clone()
         best[lost] = smallest_positive_root(coeffs)[0]
     t_go = torch.where(torch.isfinite(best), best, fallback)
