@@ -112,16 +112,14 @@ def evaluate(
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
     under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/).
     Every training seed found is evaluated, all on the same test episodes."""
-    import torch
-
     from gnc_meta.controllers import available_policies, load_controller, trained_seeds
     from gnc_meta.guidance.catalog import parse_policy
     from gnc_meta.io import ensure_dir
-    from gnc_meta.shapes import check_surfaces
 
+    # Every check that needs no torch comes first (its import takes 1.5 to 2 s).
     positive("--episodes", episodes)
     check_seed(seed)
-    torch.set_num_threads(positive("--threads", threads))
+    positive("--threads", threads)
     specs = [get_experiment(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
     chosen = [parse_policy(p) for p in policy] if policy else None
     if policy_file and not experiment:
@@ -130,8 +128,6 @@ def evaluate(
     jobs = []
     for spec in specs if policy or not policy_file else ():  # --policy-file alone: the external agents only
         names = [p.name for p in chosen] if chosen else available_policies(spec, results_dir)
-        if names:
-            check_surfaces(spec)  # a bad shape model is refused before anything is written
         for name in names:
             pid = parse_policy(name)
             # Every training seed of the row, on the same test episodes; loaded up front,
@@ -144,6 +140,13 @@ def evaluate(
         jobs += [(spec, row_for(path), 0, load_external(path, spec.sim)) for spec in specs for path in policy_file]
     if not jobs:
         raise UserError("nothing to evaluate; train a policy first: gnc-meta train EXPERIMENT")
+    import torch
+
+    from gnc_meta.shapes import check_surfaces
+
+    for spec in {id(job[0]): job[0] for job in jobs}.values():
+        check_surfaces(spec)  # a bad shape model is refused before anything is written
+    torch.set_num_threads(threads)
     for spec, pid, train_seed, controller in jobs:
         do_evaluate(spec, pid, episodes, seed, results_dir, controller, train_seed)
 
@@ -379,14 +382,19 @@ app.add_typer(run_app, name="run")
 
 def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads, eval_episodes, results_dir):
     """Train (if needed) and evaluate the chosen policy, or every row of the paper's table; refresh the table."""
-    from gnc_meta import stages
     from gnc_meta.guidance.catalog import parse_policy
+
+    # The checks that need no torch first (its import takes 1.5 to 2 s).
+    positive("--eval-episodes", eval_episodes)
+    if episodes is not None:
+        positive("--episodes", episodes)
+    positive("--threads", threads)
+    check_seed(seed)
+    pid = resolve_policy(policy, steps)
+    from gnc_meta import stages
     from gnc_meta.learning.train import check_resume_restart
 
-    positive("--eval-episodes", eval_episodes)
-    check_seed(seed)
     check_resume_restart(resume, restart)
-    pid = resolve_policy(policy, steps)
     rows = [pid] if pid is not None else [parse_policy(name) for name in spec.policies]
     for row in rows:
         if row.learned:

@@ -4,14 +4,16 @@ learned policy from its checkpoint under results/<experiment>/<policy>/."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gnc_meta import layout
 from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance import contract
-from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId, policy_names
-from gnc_meta.guidance.drdv import DrdvController
+
+if TYPE_CHECKING:  # torch is imported only to build a controller, so a missing policy is told at once
+    from gnc_meta.guidance.base import Controller
 
 class PolicyNotAvailable(UserError, LookupError):
     pass
@@ -38,6 +40,7 @@ def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, s
     if policy.kind == "drdv":
         if spec.drdv is None:
             raise PolicyNotAvailable(f"DR/DV is not a baseline of {spec.name} (the paper compares none there)")
+        from gnc_meta.guidance.drdv import DrdvController
         from gnc_meta.tuning import tuned_config
 
         return DrdvController(tuned_config(spec, results_dir))

@@ -59,6 +59,24 @@ def test_table_list_and_help_run_without_torch(tmp_path):
     assert out.stdout.strip() == "[]", f"torch was imported: {out.stdout[:200]}"
 
 
+def test_evaluate_and_run_refuse_bad_input_before_importing_torch(tmp_path):
+    """An unknown experiment or policy, a bad count or a policy not trained yet is told in one
+    line without the 1.5 to 2 s of torch's import."""
+    name = next(iter(experiments.REGISTRY))
+    cases = [["evaluate", "no-such-experiment"], ["evaluate", name, "-p", "no-such-policy"],
+             ["evaluate", name, "--episodes", "0"], ["evaluate", name, "--threads", "0"],
+             ["evaluate", name, "-p", "gru60", "--results-dir", str(tmp_path)],
+             ["run", name, "--steps", "0"], ["run", name, "--episodes", "0"], ["run", name, "--policy", "xyz"]]
+    code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli\n"
+            f"for args in {cases!r}:\n"
+            "    r = CliRunner().invoke(gnc_meta.cli.app, args)\n"
+            "    assert r.exit_code == 2 and 'error:' in r.output, (args, r.output)\n"
+            "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", f"torch was imported: {out.stdout[:200]}"
+
+
 def test_list():
     result = invoke("list")
     assert result.exit_code == 0, result.output
