@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gnc_meta import experiments
+from gnc_meta import experiments, io
 from gnc_meta.envs import LanderEnv
 from gnc_meta.evaluation import run_episodes
 from gnc_meta.guidance.drdv import DrdvController
@@ -99,6 +99,7 @@ def main(argv=None) -> None:
                         help="also write the figures as JSON (per case wall_s, episodes_per_s, env_steps_per_s, "
                              "plus the load average)")
     args = parser.parse_args(argv)
+    code = io.code_version()  # the code that runs, before a commit can move HEAD
     if args.episodes < 1 or args.single_episodes < 1:
         parser.error("--episodes and --single-episodes must be >= 1")
     if args.threads is not None:
@@ -117,15 +118,13 @@ def main(argv=None) -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
     print(f"peak RSS: {peak:,.1f} MiB")
     if args.json is not None:
-        from gnc_meta import io
-
         cases = [{"case": name, "episodes": r["episodes"], "wall_s": round(r["wall_s"], 4),
                   "episodes_per_s": round(r["episodes"] / r["wall_s"], 1),
                   "env_steps_per_s": round(r["steps"] / r["wall_s"], 1)}
                  for name, r in (("batched", batched), ("single", single))]
         io.write_json(args.json, {"benchmark": "evaluation", "experiment": exp.name, "policy": "drdv",
                                   "threads": torch.get_num_threads(), "loadavg_1_5_15": list(os.getloadavg()),
-                                  "speedup_batched_vs_single": speedup, "code": io.code_version(), "cases": cases})
+                                  "speedup_batched_vs_single": speedup, "code": code, "cases": cases})
         print(f"wrote {args.json}")
 
 

@@ -68,6 +68,7 @@ def main() -> None:
     parser.add_argument("--test-episodes", type=int, default=1000)
     parser.add_argument("--json", type=Path, default=None, metavar="PATH")
     args = parser.parse_args()
+    code = io.code_version()  # the code that runs, before a commit can move HEAD
     args.seeds = plan.parse_seeds(args.seeds)
     with tempfile.TemporaryDirectory() as tmp:
         n = len(steps(args.experiment, args.seeds, args.episodes, args.test_episodes, Path(tmp) / "count"))
@@ -88,7 +89,7 @@ def main() -> None:
     if args.json:
         io.write_json(args.json, {"benchmark": "reproduce", "experiment": args.experiment, "seeds": args.seeds,
                                   "tasks": n, "episodes": args.episodes, "test_episodes": args.test_episodes,
-                                  "loadavg_1_5_15": list(os.getloadavg()), "code": io.code_version(),
+                                  "loadavg_1_5_15": list(os.getloadavg()), "code": code,
                                   "overhead_per_task_s": round(overhead, 3), **figures})
 
 

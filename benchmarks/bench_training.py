@@ -52,12 +52,11 @@ from pathlib import Path
 
 import torch
 
-from gnc_meta import experiments, layout
+from gnc_meta import experiments, io, layout
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.guidance.networks import policy_sizes, value_sizes
 from gnc_meta.learning import compiled
 from gnc_meta.learning.ppo import PPO, collect, lander_factory
-from gnc_meta.io import cpu_model
 from gnc_meta.layout import CURVE_FILE
 from gnc_meta.learning.train import concurrent_update, config_for, load_checkpoint
 from gnc_meta.sim.lander import LanderSim
@@ -331,7 +330,7 @@ def machine_info() -> str:
             versions.append(f"{mod} {__import__(mod).__version__}")
         except ImportError:
             versions.append(f"{mod} (not installed)")
-    return (f"machine: {cpu_model()}; os.cpu_count()={os.cpu_count()}, usable CPUs={usable}; "
+    return (f"machine: {io.cpu_model()}; os.cpu_count()={os.cpu_count()}, usable CPUs={usable}; "
             f"torch threads={torch.get_num_threads()} (interop {torch.get_num_interop_threads()})\n"
             f"load average (1/5/15 min) at start: {load}\n" + ", ".join(versions))
 
@@ -357,6 +356,7 @@ def main(argv=None) -> None:
                         help="also write the figures as JSON: per case env_steps_per_s, s_per_update, "
                              "projected_30k_min, ratio_vs_sb3 (same run), plus the load average")
     args = parser.parse_args(argv)
+    code = io.code_version()  # the code that runs, before a commit can move HEAD
     if args.updates < 1 or args.sb3_steps < 1 or args.threads < 1:
         parser.error("--updates, --sb3-steps and --threads must be >= 1")
     if args.sb3_n_steps < 2:
@@ -478,15 +478,14 @@ def main(argv=None) -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS: {peak:,.1f} MiB; command: {' '.join([Path(sys.argv[0]).name] + sys.argv[1:])}")
     if args.json is not None:
-        write_json(args.json, exp.name, args, ours, sb3, real_steps)
+        write_json(args.json, exp.name, args, ours, sb3, real_steps, code)
 
 
 def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | None,
-               real_steps: dict[str, float]) -> None:
+               real_steps: dict[str, float], code: dict) -> None:
     """The benchmark's figures as one JSON file (README's performance table comes from it).
     `real_steps`: a committed training's mean env steps per update, by policy, for the
     projection at real episode lengths (a fresh policy's episodes are a third as long)."""
-    from gnc_meta import io
 
     cases = []
     for r in ours:
@@ -506,7 +505,7 @@ def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | 
                       "ratio_vs_sb3": 1.0})
     io.write_json(path, {"benchmark": "training", "experiment": experiment, "updates": args.updates,
                          "threads": args.threads, "loadavg_1_5_15": list(os.getloadavg()),
-                         "machine": machine_info(), "code": io.code_version(), "cases": cases})
+                         "machine": machine_info(), "code": code, "cases": cases})
     print(f"wrote {path}")
 
 
