@@ -144,7 +144,7 @@ def evaluate(
 
     from gnc_meta.shapes import check_surfaces
 
-    for spec in {id(job[0]): job[0] for job in jobs}.values():
+    for spec in {spec.name: spec for spec, *_ in jobs}.values():
         check_surfaces(spec)  # a bad shape model is refused before anything is written
     torch.set_num_threads(threads)
     for spec, pid, train_seed, controller in jobs:

@@ -92,8 +92,8 @@ def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
     committed = (row / layout.SUMMARY_FILE).read_bytes()
     if again != committed:
         where, rel = largest_difference(json.loads(committed), json.loads(again))
-        recorded = io.read_json(row / layout.MANIFEST_FILE).get("environment", {}).get("cpu") \
-            if (row / layout.MANIFEST_FILE).exists() else None
+        manifest = row / layout.MANIFEST_FILE
+        recorded = io.read_json(manifest).get("environment", {}).get("cpu") if manifest.exists() else None
         moved = f"largest relative difference {rel:.1e}, in {where}" if rel else "the same values, written differently"
         raise RuntimeError(
             f"re-evaluated, {row / layout.SUMMARY_FILE} came out different ({moved}); evaluated on "

@@ -15,6 +15,7 @@ from gnc_meta.guidance.catalog import PolicyId, policy_names
 if TYPE_CHECKING:  # torch is imported only to build a controller, so a missing policy is told at once
     from gnc_meta.guidance.base import Controller
 
+
 class PolicyNotAvailable(UserError, LookupError):
     pass
 
