@@ -1,10 +1,10 @@
 """Batched evaluation vs one episode at a time through the gym env (run by hand).
 
-    python benchmarks/bench_evaluation.py [--experiment exp1] [--episodes 10000]
-        [--single-episodes 50] [--threads N] [--seed 0]
+    python benchmarks/bench_evaluation.py [--experiment exp1] [--policy drdv] [--episodes 10000]
+        [--single-episodes 50] [--threads N] [--seed 0] [--results-dir results]
 
 (a) `gnc_meta.evaluation.run_episodes`: all episodes as one batched LanderSim,
-    driven by batched DR/DV;
+    driven by the batched controller (DR/DV, or a trained policy from --results-dir);
 (b) the same simulator and controller one episode at a time through
     `gnc_meta.envs.LanderEnv` (a LanderSim with one row per reset).
 
@@ -25,13 +25,14 @@ import numpy as np
 import torch
 
 from gnc_meta import experiments, io
+from gnc_meta.controllers import load_controller
 from gnc_meta.envs import LanderEnv
+from gnc_meta.errors import UserError
 from gnc_meta.evaluation import run_episodes
-from gnc_meta.guidance.drdv import DrdvController
+from gnc_meta.guidance.catalog import parse_policy
 
 
-def bench_batched(exp, episodes: int, seed: int) -> dict:
-    controller = DrdvController(exp.drdv)
+def bench_batched(exp, controller, episodes: int, seed: int) -> dict:
     t0 = time.perf_counter()
     df, steps = run_episodes(exp.sim, controller, episodes, seed)
     wall = time.perf_counter() - t0
@@ -39,16 +40,16 @@ def bench_batched(exp, episodes: int, seed: int) -> dict:
             "r_f": float(df["r_f_norm_m"].mean()), "v_f": float(df["v_f_norm_mps"].mean())}
 
 
-def bench_single(exp, episodes: int, seed: int) -> dict:
-    controller = DrdvController(exp.drdv)
+def bench_single(exp, controller, episodes: int, seed: int) -> dict:
     env = LanderEnv(exp.sim)
     steps, r_f, v_f = 0, [], []
     t0 = time.perf_counter()
     with torch.no_grad():
         for i in range(episodes):
             env.reset(seed=seed if i == 0 else None)
+            state = controller.initial_state(1)  # a recurrent policy's memory starts empty
             while True:
-                action, _ = controller.act(env.sim.observe(), None)
+                action, state = controller.act(env.sim.observe(), state)
                 _, _, terminated, truncated, info = env.step(action[0].numpy())
                 steps += 1
                 if terminated or truncated:
@@ -90,6 +91,10 @@ def print_table(title: str, rows: list[tuple[str, dict]], speedup: dict) -> None
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--experiment", default="exp1", help="experiment name (default: exp1)")
+    parser.add_argument("--policy", default="drdv", help="drdv, or a trained row (mlp, gru60, ...) read from "
+                        "--results-dir (default: drdv)")
+    parser.add_argument("--results-dir", type=Path, default=Path("results"),
+                        help="where trained policies and DR/DV tunings are read (default: results)")
     parser.add_argument("--episodes", type=int, default=10_000, help="episodes of the batched run")
     parser.add_argument("--single-episodes", type=int, default=50,
                         help="episodes run one at a time through LanderEnv")
@@ -105,13 +110,15 @@ def main(argv=None) -> None:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     exp = experiments.get(args.experiment)
-    if exp.drdv is None:
-        parser.error(f"experiment {args.experiment!r} has no DR/DV baseline")
+    try:
+        controller = load_controller(exp, parse_policy(args.policy), args.results_dir)
+    except UserError as exc:
+        parser.error(str(exc))
 
-    single = bench_single(exp, args.single_episodes, args.seed)
-    batched = bench_batched(exp, args.episodes, args.seed)
+    single = bench_single(exp, controller, args.single_episodes, args.seed)
+    batched = bench_batched(exp, controller, args.episodes, args.seed)
     speedup = {k: (batched[k] / batched["wall_s"]) / (single[k] / single["wall_s"]) for k in ("episodes", "steps")}
-    title = (f"DR/DV on {exp.name}: batched run_episodes vs one-episode LanderEnv "
+    title = (f"{args.policy} on {exp.name}: batched run_episodes vs one-episode LanderEnv "
              f"(torch {torch.__version__}, {torch.get_num_threads()} threads)")
     print_table(title, [("(a) batched run_episodes", batched), ("(b) LanderEnv, one at a time", single)],
                 speedup)
@@ -122,7 +129,7 @@ def main(argv=None) -> None:
                   "episodes_per_s": round(r["episodes"] / r["wall_s"], 1),
                   "env_steps_per_s": round(r["steps"] / r["wall_s"], 1)}
                  for name, r in (("batched", batched), ("single", single))]
-        io.write_json(args.json, {"benchmark": "evaluation", "experiment": exp.name, "policy": "drdv",
+        io.write_json(args.json, {"benchmark": "evaluation", "experiment": exp.name, "policy": args.policy,
                                   "threads": torch.get_num_threads(), "loadavg_1_5_15": list(os.getloadavg()),
                                   "speedup_batched_vs_single": speedup, "code": code, "cases": cases})
         print(f"wrote {args.json}")
