@@ -36,7 +36,8 @@ def reproduce(
                                            "(default: each experiment's, the paper's)."),
     eval_episodes: int = typer.Option(10_000, "--eval-episodes", help="Test episodes per row (the paper: 10,000)."),
     verify: bool = typer.Option(False, "--verify", help="Also re-run every done evaluation in a scratch directory "
-                                "and check that its summary comes out byte for byte as the one on disk."),
+                                "and check that its summary comes out as the one on disk: byte for byte, or equal "
+                                "to rounding (1e-12 relative)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan, with what is done and the estimated "
                                  "CPU time of the rest, and run nothing."),
     results_dir: Path = RESULTS_DIR,

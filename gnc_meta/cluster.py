@@ -23,6 +23,9 @@ from gnc_meta.errors import UserError
 from gnc_meta.guidance.catalog import parse_policy
 
 TASK_RETRIES = 3  # a worker that dies (killed, out of memory) is replaced and its task rerun
+# A re-evaluated summary this close to the committed one is the same result: with the same episodes,
+# another CPU's numpy sums the 10,000 values in another order (about 1e-15 relative).
+ROUNDING = 1e-12
 
 
 def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], None] = lambda _: None) -> dict:
@@ -73,7 +76,8 @@ def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], No
 
 def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
     """Re-run a done evaluation in a scratch directory (with copies of the files it reads:
-    the policy, or DR/DV's tuning) and check its summary.json equals the one on disk."""
+    the policy, or DR/DV's tuning) and check its summary.json against the one on disk: the same
+    bytes, or values equal to ROUNDING; otherwise say what moved most and on which CPUs."""
     import shutil
     import tempfile
 
@@ -90,17 +94,18 @@ def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
         stages.evaluate_row(spec, pid, step.episodes, plan.TEST_SEED, scratch, train_seed=step.seed)
         again = (copy / layout.SUMMARY_FILE).read_bytes()
     committed = (row / layout.SUMMARY_FILE).read_bytes()
-    if again != committed:
-        where, rel = largest_difference(json.loads(committed), json.loads(again))
-        manifest = row / layout.MANIFEST_FILE
-        recorded = io.read_json(manifest).get("environment", {}).get("cpu") if manifest.exists() else None
-        moved = f"largest relative difference {rel:.1e}, in {where}" if rel else "the same values, written differently"
-        raise RuntimeError(
-            f"re-evaluated, {row / layout.SUMMARY_FILE} came out different ({moved}); evaluated on "
-            f"{recorded or 'an unrecorded CPU'}, re-run on {io.cpu_model()}: "
-            "on another kind of CPU the last bits differ (docs/findings.md, 'Another CPU'), on the same "
-            "kind the code no longer gives the committed numbers")
-    return "summary identical"
+    if again == committed:
+        return "summary identical"
+    where, rel = largest_difference(json.loads(committed), json.loads(again))
+    if rel <= ROUNDING:
+        return f"summary equal to rounding (largest relative difference {rel:.1e}, in {where})"
+    manifest = row / layout.MANIFEST_FILE
+    recorded = io.read_json(manifest).get("environment", {}).get("cpu") if manifest.exists() else None
+    raise RuntimeError(
+        f"re-evaluated, {row / layout.SUMMARY_FILE} came out different (largest relative difference {rel:.1e}, "
+        f"in {where}); evaluated on {recorded or 'an unrecorded CPU'}, re-run on {io.cpu_model()}: on another "
+        "kind of CPU the last bits differ (docs/findings.md, 'Another CPU'), on the same kind the code no longer "
+        "gives the committed numbers")
 
 
 def largest_difference(committed, again, where: str = "the summary") -> tuple[str, float]:

@@ -12,7 +12,7 @@ A step is done when what it wrote was made from the inputs it would use now:
 - tune: a tuning.json for the experiment.
 - table: a table_manifest.json naming exactly the summaries on disk, by sha256.
 - verify (with --verify): never done; it re-runs a done evaluation in a scratch directory
-  and checks that the summary comes out byte for byte as the one on disk.
+  and checks that the summary comes out as the one on disk (byte for byte, or equal to rounding).
 
 The code version is recorded in every manifest but is not an input here: a step is not
 redone because a commit changed something it does not use. After a change that does

@@ -118,9 +118,12 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
     assert cluster.execute_step(verify.step, tmp_path)["note"] == "summary identical"
     summary = layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE
     identical = summary.read_text()
-    summary.write_text(identical.replace('"episodes": 100', '"episodes": 100 '))
-    with pytest.raises(RuntimeError, match=r"came out different \(the same values, written differently\)"):
-        cluster.execute_step(verify.step, tmp_path)
+    # Another CPU's summation order moves a mean in its last bits: the same result.
+    values = json.loads(identical)
+    values["position_m"]["mean"] *= 1 + 1e-15
+    summary.write_text(json.dumps(values, indent=2))
+    note = cluster.execute_step(verify.step, tmp_path)["note"]
+    assert note.startswith("summary equal to rounding") and note.endswith("in position_m.mean)"), note
     # A moved number is named, with how far it moved and the CPUs of both evaluations.
     values = json.loads(identical)
     values["velocity_mps"]["sigma"] *= 1.002
