@@ -96,7 +96,12 @@ def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
     committed = (row / layout.SUMMARY_FILE).read_bytes()
     if again == committed:
         return "summary identical"
-    where, rel = largest_difference(json.loads(committed), json.loads(again))
+    old, new = json.loads(committed), json.loads(again)
+    for name in new.get("outcomes", {}):  # an outcome added since (glideslope) did not occur in older rows
+        old.setdefault("outcomes", {}).setdefault(name, 0)
+    where, rel = largest_difference(old, new)
+    if rel == 0:
+        return "summary values identical (the file on disk is in an older format)"
     if rel <= ROUNDING:
         return f"summary equal to rounding (largest relative difference {rel:.1e}, in {where})"
     manifest = row / layout.MANIFEST_FILE

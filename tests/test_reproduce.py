@@ -118,6 +118,11 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
     assert cluster.execute_step(verify.step, tmp_path)["note"] == "summary identical"
     summary = layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE
     identical = summary.read_text()
+    # A summary written before an outcome existed does not count it.
+    values = json.loads(identical)
+    del values["outcomes"]["glideslope"]
+    summary.write_text(json.dumps(values, indent=2))
+    assert cluster.execute_step(verify.step, tmp_path)["note"].endswith("in an older format)")
     # Another CPU's summation order moves a mean in its last bits: the same result.
     values = json.loads(identical)
     values["position_m"]["mean"] *= 1 + 1e-15
