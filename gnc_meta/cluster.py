@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from gnc_meta import experiments, io, layout, plan, stages
+from gnc_meta import experiments, io, layout, plan, stages, tables
 from gnc_meta.errors import UserError
 from gnc_meta.guidance.catalog import parse_policy
 
@@ -104,11 +104,15 @@ def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
         return "summary values identical (the file on disk is in an older format)"
     if rel <= ROUNDING:
         return f"summary equal to rounding (largest relative difference {rel:.1e}, in {where})"
+    # The tables' cells, which the largest difference (often a near-zero minimum) may not be.
+    cells = largest_difference({q: {s: old[q][s] for s in tables.STATS} for q in tables.SUMMARY_STATS},
+                               {q: {s: new[q][s] for s in tables.STATS} for q in tables.SUMMARY_STATS})
     manifest = row / layout.MANIFEST_FILE
     recorded = io.read_json(manifest).get("environment", {}).get("cpu") if manifest.exists() else None
     raise RuntimeError(
         f"re-evaluated, {row / layout.SUMMARY_FILE} came out different (largest relative difference {rel:.1e}, "
-        f"in {where}); evaluated on {recorded or 'an unrecorded CPU'}, re-run on {io.cpu_model()}: on another "
+        f"in {where}; in the tables' cells {cells[1]:.1e}, in {cells[0]}); evaluated on "
+        f"{recorded or 'an unrecorded CPU'}, re-run on {io.cpu_model()}: on another "
         "kind of CPU the last bits differ (docs/findings.md, 'Another CPU'), on the same kind the code no longer "
         "gives the committed numbers")
 

@@ -133,7 +133,8 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
     values = json.loads(identical)
     values["velocity_mps"]["sigma"] *= 1.002
     summary.write_text(json.dumps(values, indent=2))
-    with pytest.raises(RuntimeError, match=r"difference 2\.0e-03, in velocity_mps\.sigma\); evaluated on "
+    with pytest.raises(RuntimeError, match=r"difference 2\.0e-03, in velocity_mps\.sigma; in the tables' cells "
+                                           r"2\.0e-03, in velocity_mps\.sigma\); evaluated on "
                                            rf"{re.escape(io.cpu_model())}, re-run on {re.escape(io.cpu_model())}"):
         cluster.execute_step(verify.step, tmp_path)
 
