@@ -99,10 +99,10 @@ def evaluate(
         None, "--policy", "-p", help="drdv, mlp or gru<T> (repeatable; default: DR/DV and every trained policy found)."),
     episodes: int = typer.Option(10_000, "--episodes", "-n", help="Test episodes per policy (the paper: 10,000)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the test episodes (same seed: same episodes, same numbers)."),
-    threads: int = typer.Option(1, "--threads", help="Torch CPU threads. One is as fast as two on an idle "
-                                "machine for these batches, and several times faster when other jobs share the cores. "
-                                "On some CPUs the count changes a learned policy's last bits: the committed rows "
-                                "used one."),
+    threads: int = typer.Option(1, "--threads", help="Torch CPU threads. One by default, so that the numbers do not "
+                                "depend on the machine's load: on some CPUs the count changes a learned policy's last "
+                                "bits (the committed rows used one). Two are up to 1.4x faster on an idle 2-core "
+                                "machine and several times slower when other jobs share the cores."),
     policy_file: Optional[List[Path]] = typer.Option(
         None, "--policy-file", help="An agent trained elsewhere: a Stable-Baselines3 / sb3-contrib model (.zip) or a "
         "torch.export program (.pt2), see docs/ecosystem.md. Tested on the same episodes; its row is ext-<file stem>, "
