@@ -268,8 +268,17 @@ def _train_progress(total_updates: int):
                     TimeRemainingColumn(), TextColumn("{task.fields[info]}"), console=console)
 
 
+def check_training_options(episodes: Optional[int], threads: int, seed: int) -> None:
+    """The training options that need no torch to check (its import takes 1.5 to 2 s)."""
+    if episodes is not None:
+        positive("--episodes", episodes)
+    positive("--threads", threads)
+    check_seed(seed)
+
+
 def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restart: bool,
              results_dir: Path, threads: int, tensorboard: Optional[Path] = None):
+    check_training_options(episodes, threads, seed)
     import time
 
     import torch
@@ -278,10 +287,6 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     from gnc_meta.learning import compiled
     from gnc_meta.learning.train import config_for
 
-    if episodes is not None:
-        positive("--episodes", episodes)
-    positive("--threads", threads)
-    check_seed(seed)
     torch.set_num_threads(threads)
     cfg = config_for(pid, episodes, spec)  # for the progress bar's length
     board = None
@@ -384,12 +389,8 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
     """Train (if needed) and evaluate the chosen policy, or every row of the paper's table; refresh the table."""
     from gnc_meta.guidance.catalog import parse_policy
 
-    # The checks that need no torch first (its import takes 1.5 to 2 s).
     positive("--eval-episodes", eval_episodes)
-    if episodes is not None:
-        positive("--episodes", episodes)
-    positive("--threads", threads)
-    check_seed(seed)
+    check_training_options(episodes, threads, seed)  # before torch is imported
     pid = resolve_policy(policy, steps)
     from gnc_meta import stages
     from gnc_meta.learning.train import check_resume_restart
