@@ -25,6 +25,7 @@ import pandas as pd
 import torch
 
 from gnc_meta import io, layout
+from gnc_meta.errors import UserError
 from gnc_meta.sim.heightfield import HeightFieldSurface
 from gnc_meta.sim.surfaces import HeightField
 
@@ -33,6 +34,7 @@ ELEVATIONS_M = (500.0, 600.0, 700.0, 800.0)
 PAPER = {500.0: (122, 528, 4467, 12), 600.0: (25, 201, 2545, 6), 700.0: (8, 92, 1702, 4), 800.0: (4, 60, 1300, 2)}
 WRONG_M = 10.0  # |error| above this: the fast model answered with another terrain feature
 OUT_DIR = "altimeter-accuracy"
+BYTES_PER_RAY = 1_000  # peak memory per beam, measured: about 0.6 kB (20,000 against 200,000 beams)
 CAPTION = "Experiment3: Altimeter Error as function of lander elevation (m)"
 
 
@@ -44,6 +46,10 @@ def out_name(max_offset_m: float | None) -> str:
 def accuracy(terrain: HeightField, rays: int = 10_000, seed: int = 0,
              max_offset_m: float | None = None) -> pd.DataFrame:
     """One row per elevation: ours (mean, std, max, miss %, wrong %) beside the paper's."""
+    need, have = rays * BYTES_PER_RAY, io.available_memory_bytes()
+    if need > have:
+        raise UserError(f"{rays:,} beams per elevation need about {need / 2**30:,.1f} GiB of memory and "
+                        f"{have / 2**30:,.1f} GiB is available; use at most about {have // BYTES_PER_RAY:,} --rays")
     spec = replace(terrain, target_m=(0.0, 0.0, 0.0), cover_m=None)  # rays given in the DTM frame
     fast = HeightFieldSurface(replace(spec, model="fast"))
     exact = HeightFieldSurface(replace(spec, model="exact"), terrain=fast.terrain)

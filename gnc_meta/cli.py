@@ -9,6 +9,7 @@ from typing import List, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table as RichTable
 
@@ -34,7 +35,8 @@ def user_errors(fn):
         try:
             return fn(*args, **kwargs)
         except UserError as exc:
-            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            # escape: a message may quote text in [brackets] (a path, a library's error), not markup
+            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
 
     return wrapper
@@ -57,17 +59,36 @@ def get_experiment(name: str):
     return experiments.get_variant(name)
 
 
+def unique(names: list[str]) -> list[str]:
+    """Names in the order given, each once (exp1 exp1 is exp1)."""
+    return list(dict.fromkeys(names))
+
+
+def check_not_a_file(results_dir: Path) -> None:
+    """A --results-dir to read from that is a file, not a directory (a missing one reads as empty)."""
+    if results_dir.exists() and not results_dir.is_dir():
+        raise UserError(f"--results-dir {results_dir} is a file, not a directory of results")
+
+
 def positive(name: str, value: int) -> int:
     if value <= 0:
         raise UserError(f"{name} must be a positive integer, got {value}")
     return value
 
 
-MAX_SEED = 2**63 - 1  # torch generators take 64 bits; training also seeds with seed + 1,000,003
+def check_threads(value: int) -> int:
+    """At least one thread, and no more than the cores this process may use: torch cannot
+    start thousands of threads, and more threads than cores only slow it down."""
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if not 1 <= value <= cores:
+        raise UserError(f"--threads must be from 1 to {cores} (the cores this process may use), got {value}")
+    return value
 
 
 def check_seed(value: int, name: str = "--seed") -> int:
-    if not 0 <= value <= MAX_SEED:
+    if not 0 <= value <= plan.MAX_SEED:
         raise UserError(f"{name} must be an integer from 0 to 2^63 - 1, got {value}")
     return value
 
@@ -113,15 +134,20 @@ def evaluate(
     under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/).
     Every training seed found is evaluated, all on the same test episodes."""
     from gnc_meta.controllers import available_policies, load_controller, trained_seeds
+    from gnc_meta import layout
     from gnc_meta.guidance.catalog import parse_policy
     from gnc_meta.io import ensure_dir
 
     # Every check that needs no torch comes first (its import takes 1.5 to 2 s).
     positive("--episodes", episodes)
     check_seed(seed)
-    positive("--threads", threads)
-    specs = [get_experiment(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
+    check_threads(threads)
+    specs = [get_experiment(name) for name in unique(experiment)] if experiment else list(experiments.REGISTRY.values())
     chosen = [parse_policy(p) for p in policy] if policy else None
+    for pid in chosen or ():
+        if pid.kind == "external":
+            raise UserError(f"{pid.name} is the row of an agent trained elsewhere: give its file with "
+                            "--policy-file FILE, and leave the row out of --policy")
     if policy_file and not experiment:
         raise UserError("--policy-file needs the experiment to test on, e.g. gnc-meta evaluate exp1 --policy-file FILE")
     ensure_dir(results_dir)
@@ -144,8 +170,13 @@ def evaluate(
 
     from gnc_meta.shapes import check_surfaces
 
+    from gnc_meta import evaluation
+
     for spec in {spec.name: spec for spec, *_ in jobs}.values():
+        evaluation.check_memory(spec.sim, episodes)
         check_surfaces(spec)  # a bad shape model is refused before anything is written
+    for spec, pid, train_seed, _ in jobs:  # where each row's results go, before any work
+        ensure_dir(layout.seed_dir(results_dir, spec.name, pid.name, train_seed))
     torch.set_num_threads(threads)
     for spec, pid, train_seed, controller in jobs:
         do_evaluate(spec, pid, episodes, seed, results_dir, controller, train_seed)
@@ -165,7 +196,8 @@ def table(
 ):
     """Print the paper's tables for an experiment (terminal |r| and |v|: mean, sigma, max) with
     our numbers beside the paper's."""
-    for name in experiment:
+    check_not_a_file(results_dir)
+    for name in unique(experiment):
         spec = get_experiment(name)
         print_tables(spec, results_dir, latex, csv)
         if seeds:
@@ -173,12 +205,13 @@ def table(
 
 
 def print_seed_spread(spec, results_dir: Path, csv: bool = False) -> None:
-    from gnc_meta import tables
+    from gnc_meta import layout, tables
 
     spread = tables.seed_spread(spec, results_dir)
     if spread.empty:
         console.print(f"[dim]{spec.name}: no row has more than one evaluated training seed; train one with "
-                      f"gnc-meta run {spec.name} --policy mlp --seed 1[/]", highlight=False)
+                      f"gnc-meta run {spec.name} --policy mlp --seed 1{escape(layout.dir_option(results_dir))}[/]",
+                      highlight=False)
         return
     unit = spec.paper.velocity_unit if spec.paper else "m/s"
     rich_table = RichTable(title=f"{spec.name}: spread across training seeds (same test episodes)\n"
@@ -268,11 +301,17 @@ def _train_progress(total_updates: int):
                     TimeRemainingColumn(), TextColumn("{task.fields[info]}"), console=console)
 
 
+MAX_TRAIN_EPISODES = 100_000_000
+
+
 def check_training_options(episodes: Optional[int], threads: int, seed: int) -> None:
     """The training options that need no torch to check (its import takes 1.5 to 2 s)."""
     if episodes is not None:
         positive("--episodes", episodes)
-    positive("--threads", threads)
+        if episodes > MAX_TRAIN_EPISODES:  # a typo: at this machine's speed, decades of training
+            raise UserError(f"--episodes {episodes:,} is more than {MAX_TRAIN_EPISODES:,} training episodes; "
+                            "the paper's budgets are 30,000 to 90,000")
+    check_threads(threads)
     check_seed(seed)
 
 
@@ -285,9 +324,11 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
 
     from gnc_meta import stages
     from gnc_meta.learning import compiled
-    from gnc_meta.learning.train import config_for
+    from gnc_meta.learning.train import config_for, started_budget
 
     torch.set_num_threads(threads)
+    if resume and episodes is None:  # continue to the end the training started with
+        episodes = started_budget(results_dir, spec, pid, seed)
     cfg = config_for(pid, episodes, spec)  # for the progress bar's length
     board = None
     if tensorboard is not None:
@@ -351,7 +392,8 @@ SEED = typer.Option(0, "--seed", help="Training seed. Seed 0 is the table's row 
                     "seed N >= 1 goes to .../<policy>/seed<N>/. Every seed is tested on the same test episodes.")
 STEPS = typer.Option(None, "--steps", help="The GRU (meta-RL) policy whose recurrent layer is unrolled T steps in training (implies --policy gru).")
 POLICY = typer.Option(None, "--policy", help="mlp (the paper's RL), gru (with --steps) or drdv.")
-RESUME = typer.Option(False, "--resume", help="Continue an interrupted training from its last checkpoint.")
+RESUME = typer.Option(False, "--resume", help="Continue an interrupted training from its last checkpoint, to the "
+                      "budget it started with (or to a larger --episodes).")
 RESTART = typer.Option(False, "--restart", help="Discard an existing checkpoint and train from scratch.")
 THREADS = typer.Option(1, "--threads", help="Torch CPU threads (1 is fastest for these small networks). "
                        "--resume keeps the count the training started with, for an exact resume.")
@@ -397,6 +439,15 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
 
     check_resume_restart(resume, restart)
     rows = [pid] if pid is not None else [parse_policy(name) for name in spec.policies]
+    from gnc_meta import evaluation, layout
+    from gnc_meta.io import ensure_dir
+
+    from gnc_meta.shapes import check_surfaces
+
+    evaluation.check_memory(spec.sim, eval_episodes)  # before hours of training, not after
+    check_surfaces(spec)  # a bad terrain or shape model is refused before anything is written
+    for row in rows:
+        ensure_dir(layout.seed_dir(results_dir, spec.name, row.name, seed if row.learned else 0))
     for row in rows:
         if row.learned:
             do_train(spec, row, episodes, seed, resume, restart, results_dir, threads)
@@ -478,7 +529,8 @@ def plot(
         curve_path = out_dir / layout.CURVE_FILE
         if not curve_path.exists():
             raise UserError(f"no learning curve at {curve_path}; run: gnc-meta train {spec.name} "
-                            + (f"--steps {pid.steps}" if pid.steps else f"--policy {pid.kind}"))
+                            + (f"--steps {pid.steps}" if pid.steps else f"--policy {pid.kind}")
+                            + layout.dir_option(results_dir))
         curve = read_csv(curve_path, CURVE_COLUMNS, fix="delete it and train again with --restart")
         written.append(plots.save(plots.learning_curves(curve, f"{spec.name} {pid.label}"),
                                   out_dir / layout.CURVE_PLOT_FILE))
@@ -504,7 +556,8 @@ def report(
     every manifest, and the figures of `gnc-meta plot`. Static files: open index.html in a browser."""
     from gnc_meta import report as report_module
 
-    specs = [get_experiment(name) for name in experiment] if experiment else list(experiments.REGISTRY.values())
+    check_not_a_file(results_dir)
+    specs = [get_experiment(name) for name in unique(experiment)] if experiment else list(experiments.REGISTRY.values())
     console.print(f"wrote {report_module.write(specs, results_dir)}")
 
 
@@ -522,8 +575,8 @@ def tune_drdv(
     from gnc_meta import stages
 
     positive("--episodes", episodes)
-    if not 0 < low < high:
-        raise UserError(f"need 0 < --low < --high, got {low} and {high}")
+    if not 0 < low < high < float("inf"):
+        raise UserError(f"need 0 < --low < --high, both finite [m/s^2], got {low:g} and {high:g}")
     spec = experiments.get(experiment)
     if spec.drdv is None:
         raise UserError(f"{spec.name} has no DR/DV baseline to tune")
@@ -534,6 +587,9 @@ def tune_drdv(
         console.print(f"  |g| = {g:.5f} m/s^2: score {entry['score']:.3f}  |r_f| {entry['position_mean_m']:.2f} m  "
                       f"|v_f| {100 * entry['velocity_mean_mps']:.1f} cm/s  success {100 * entry['success_rate']:.1f} %")
 
+    from gnc_meta import io, layout
+
+    io.ensure_dir(layout.tuning_path(results_dir, spec.name).parent)  # before the grid, not after
     record, path = stages.tune_drdv(spec, episodes, low, high, results_dir, on_value=show)
     console.print(f"best nominal |g| = {record['best_gravity_mps2']:.5f} m/s^2 -> {path}")
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -21,14 +22,17 @@ def _pair(text: Optional[str], name: str, count: int, kind=float):
     """'A,B,...' -> a tuple of `count` numbers (a single number is repeated when count is 2)."""
     if text is None:
         return None
+    wanted = f"{name} must be {'one number or ' if count == 2 else ''}{count} comma-separated numbers"
     try:
         values = tuple(kind(v) for v in text.split(","))
     except ValueError:
-        raise UserError(f"{name} must be {count} comma-separated numbers, got {text!r}") from None
+        raise UserError(f"{wanted}, got {text!r}") from None
     if len(values) == 1 and count == 2:
         values = values * 2
     if len(values) != count:
-        raise UserError(f"{name} must be {count} comma-separated numbers, got {text!r}")
+        raise UserError(f"{wanted}, got {text!r}")
+    if not all(math.isfinite(v) for v in values):
+        raise UserError(f"{name} must be finite numbers, got {text!r}")
     return values
 
 

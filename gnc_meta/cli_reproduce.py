@@ -9,10 +9,12 @@ from typing import List, Optional
 
 import typer
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table as RichTable
 
 from gnc_meta import experiments
-from gnc_meta.cli import RESULTS_DIR, app, console, err_console, positive, user_errors
+from gnc_meta.cli import RESULTS_DIR, app, console, err_console, positive, unique, user_errors
+from gnc_meta.errors import UserError
 from gnc_meta.plan import format_duration
 
 STATE_STYLE = {"done": "green", "run": "yellow", "resume": "cyan", "redo": "magenta"}  # plan.Planned.state
@@ -31,7 +33,7 @@ def reproduce(
     address: Optional[str] = typer.Option(None, "--address", help="An existing Ray cluster (host:port, or auto); "
                                           "default: start Ray here with one worker per core."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Local Ray workers, one step each "
-                                          "(default: one per core; ignored with --address)."),
+                                          "(default: one per core; not with --address: a cluster has its own)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Training budget of every training "
                                            "(default: each experiment's, the paper's)."),
     eval_episodes: int = typer.Option(10_000, "--eval-episodes", help="Test episodes per row (the paper: 10,000)."),
@@ -48,7 +50,7 @@ def reproduce(
     skipped and interrupted trainings resume from their checkpoints."""
     from gnc_meta import cluster, plan
 
-    names = list(experiment) if experiment else [s.name for s in experiments.REGISTRY.values() if s.paper]
+    names = unique(experiment) if experiment else [s.name for s in experiments.REGISTRY.values() if s.paper]
     for name in names:
         experiments.get_variant(name)  # an unknown name fails here, with the valid ones
     seed_list = plan.parse_seeds(seeds)
@@ -57,6 +59,8 @@ def reproduce(
     positive("--eval-episodes", eval_episodes)
     if workers is not None:
         positive("--workers", workers)
+        if address:
+            raise UserError("--workers sets the local Ray workers; a cluster given with --address has its own")
     if policy:
         from gnc_meta.guidance.catalog import parse_policy
 
@@ -91,7 +95,7 @@ def reproduce(
         console.print()  # the view's last frame ends without a newline in a log
     failed = {sid: out for sid, out in outcome.items() if out != "done"}
     for sid, out in failed.items():
-        err_console.print(f"[red]{sid}[/]: {out}", highlight=False)
+        err_console.print(f"[red]{escape(sid)}[/]: {escape(str(out))}", highlight=False)
     if failed:
         raise typer.Exit(1)
     console.print(f"all {len(outcome)} steps done")

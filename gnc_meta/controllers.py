@@ -53,7 +53,8 @@ def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, s
         raise PolicyNotAvailable(
             f"no trained {policy.name} policy for {spec.name} at {path}; "
             f"run: gnc-meta train {spec.name} --policy {policy.kind}"
-            + (f" --steps {policy.steps}" if policy.steps else "") + (f" --seed {seed}" if seed else ""))
+            + (f" --steps {policy.steps}" if policy.steps else "") + (f" --seed {seed}" if seed else "")
+            + layout.dir_option(results_dir))
     from gnc_meta.guidance.networks import load_policy  # torch-heavy; only when needed
 
     controller = load_policy(path)

@@ -55,21 +55,9 @@ def bytes_per_episode(spec: LanderSpec) -> int:
     return BASE_BYTES_PER_EPISODE + PATH_BYTES_PER_STEP * steps
 
 
-def available_memory_bytes() -> int:
-    """Memory available to a new allocation: MemAvailable on Linux, else physical memory."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
 def check_memory(spec: LanderSpec, episodes: int) -> None:
     """Refuse a batch that cannot fit in memory, before allocating anything."""
-    need, have = episodes * bytes_per_episode(spec), available_memory_bytes()
+    need, have = episodes * bytes_per_episode(spec), io.available_memory_bytes()
     if need > have:
         raise TooManyEpisodes(
             f"{episodes:,} test episodes need about {need / 2**30:,.1f} GiB of memory and "
@@ -222,6 +210,7 @@ def trajectories(spec: LanderSpec, controller: Controller, episodes: int | list[
     total = of or max(ids) + 1
     if not ids or ids[0] < 0 or ids[-1] >= total:
         raise ValueError(f"episode indices must be in [0, {total}), got {ids[:3]}...")
+    check_memory(spec, total)  # the draws of all `total` episodes are made, then most dropped
     generator = torch.Generator().manual_seed(seed)
     sim = LanderSim(spec, total, generator)
     keep = torch.zeros(total, dtype=torch.bool)

@@ -52,10 +52,12 @@ def _reason(exc: BaseException) -> str:
 
 def ensure_dir(path: Path) -> Path:
     """Create `path` (and parents); a clear error if it cannot be written."""
+    if path.exists() and not path.is_dir():
+        raise ResultsDirError(f"{path} is a file, not a directory; remove it or pass another --results-dir")
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ResultsDirError(f"cannot create results directory {path}: {exc.strerror}") from None
+        raise ResultsDirError(f"cannot create directory {path}: {exc.strerror}") from None
     if not os.access(path, os.W_OK):
         raise ResultsDirError(f"results directory {path} is not writable; pass --results-dir DIR")
     return path
@@ -232,6 +234,8 @@ def read_csv(path: Path, columns: tuple[str, ...], fix: str = "delete it and run
         frame = pd.read_csv(path)
     except (OSError, UnicodeDecodeError, ValueError, EOFError) as exc:  # pandas' parser errors are ValueErrors
         raise BadResultFile(f"cannot read {path} ({_reason(exc)}); {fix}") from None
+    if frame.empty:
+        raise BadResultFile(f"{path} holds no rows; {fix}")
     missing = [c for c in columns if c not in frame]
     if missing:
         raise BadResultFile(f"{path} lacks column(s) {', '.join(missing)}; {fix}")
@@ -239,6 +243,18 @@ def read_csv(path: Path, columns: tuple[str, ...], fix: str = "delete it and run
     if not_numbers:
         raise BadResultFile(f"{path} has values that are not numbers in column(s) {', '.join(not_numbers)}; {fix}")
     return frame
+
+
+def available_memory_bytes() -> int:
+    """Memory available to a new allocation: MemAvailable on Linux, else physical memory."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
 def code_version() -> dict[str, Any]:

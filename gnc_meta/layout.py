@@ -22,6 +22,14 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+DEFAULT_RESULTS_DIR = Path("results")
+
+
+def dir_option(results_dir: Path) -> str:
+    """The --results-dir option a suggested command needs (none for the default), so that
+    following a hint acts on the same results."""
+    return "" if Path(results_dir) == DEFAULT_RESULTS_DIR else f" --results-dir {results_dir}"
+
 # Training (gnc_meta.learning.train)
 POLICY_FILE = "policy.pt"  # trained weights + observation scaler + contract
 CHECKPOINT_FILE = "checkpoint.pt"  # the whole training state, for --resume

@@ -77,23 +77,27 @@ class Planned:
         return self.state != "done"
 
 
+MAX_SEED = 2**63 - 1  # torch generators take 64 bits; training also seeds with seed + 1,000,003
+MAX_SEEDS = 100  # training seeds in one plan: each is a full set of trainings (hours of CPU)
+
+
 def parse_seeds(text: str) -> list[int]:
     """'0,1,2' or '0-2' -> [0, 1, 2]."""
-    seeds: list[int] = []
+    seeds: set[int] = set()
     for part in (p.strip() for p in text.split(",")):
         try:
-            if "-" in part[1:]:
-                low, high = (int(x) for x in part.split("-", 1))
-                if high < low:
-                    raise ValueError
-                seeds.extend(range(low, high + 1))
-            else:
-                seeds.append(int(part))
+            low, high = (int(x) for x in part.split("-", 1)) if "-" in part[1:] else (int(part),) * 2
         except ValueError:
             raise UserError(f"--seeds takes training seeds like 0,1,2 or 0-2, got {text!r}") from None
-    if any(s < 0 for s in seeds):
-        raise UserError(f"--seeds must be non-negative integers, got {text!r}")
-    return sorted(set(seeds))
+        if high < low:
+            raise UserError(f"--seeds: a range goes from low to high, like 0-2, got {part!r}")
+        if low < 0 or high > MAX_SEED:
+            raise UserError(f"--seeds must be integers from 0 to 2^63 - 1, got {text!r}")
+        if high - low + 1 + len(seeds) > MAX_SEEDS:
+            raise UserError(f"--seeds names more than {MAX_SEEDS} training seeds ({text!r}); each is a full "
+                            "set of trainings, so ask for fewer")
+        seeds.update(range(low, high + 1))
+    return sorted(seeds)
 
 
 def steps_for(names: list[str], seeds: list[int], train_episodes: int = 0,
@@ -171,6 +175,32 @@ def train_config(step: Step):
     return config_for(pid, step.episodes or None, spec)
 
 
+def damaged_file(directory: Path, manifest_name: str) -> str:
+    """Why the files a manifest lists (with their sha256) cannot be trusted: the manifest is
+    unreadable, or a file is missing or not the one it recorded (truncated, say); "" if fine."""
+    try:
+        listed = json.loads((directory / manifest_name).read_text()).get("files", {})
+    except (OSError, ValueError, AttributeError):
+        return f"unreadable {manifest_name}"
+    for name, digest in listed.items():
+        file = directory / name
+        if not file.exists() or io.sha256(file.read_bytes()) != digest:
+            return f"{name} differs from {manifest_name}"
+    return ""
+
+
+def unloadable_policy(directory: Path) -> str:
+    """Why a finished training's policy file cannot be used ("" if it loads); older train
+    manifests record no sha256 of it, so it is loaded."""
+    from gnc_meta.guidance.networks import load_policy
+
+    try:
+        load_policy(directory / layout.POLICY_FILE)
+    except UserError:
+        return f"unreadable {layout.POLICY_FILE}"
+    return ""
+
+
 def training_state(step: Step, results_dir: Path) -> tuple[str, str, dict | None]:
     """("done" | "resume" | "redo" | "run", reason, checkpoint) for a training step."""
     from gnc_meta.learning.train import (CHECKPOINT_FILE, CheckpointError, load_checkpoint, run_differences,
@@ -186,6 +216,9 @@ def training_state(step: Step, results_dir: Path) -> tuple[str, str, dict | None
         return "redo", "unreadable checkpoint", None
     identity = run_identity(spec, pid, train_config(step), step.seed)
     if saved["finished"] and same_run(saved["identity"], identity, ignore_budget=False):
+        damaged = damaged_file(path.parent, layout.TRAIN_MANIFEST_FILE) or unloadable_policy(path.parent)
+        if damaged:
+            return "redo", damaged, saved
         return "done", f"trained ({saved['update']} updates)", saved
     if not saved["finished"] and same_run(saved["identity"], identity, ignore_budget=False):
         return "resume", f"checkpoint at update {saved['update']}", saved
@@ -204,10 +237,10 @@ def _check_evaluate(step: Step, results_dir: Path) -> tuple[str, str]:
     row = layout.seed_dir(results_dir, spec.name, pid.name, step.seed)
     if not (row / layout.SUMMARY_FILE).exists() or not (row / layout.MANIFEST_FILE).exists():
         return "run", "not evaluated"
-    try:
-        saved = json.loads((row / layout.MANIFEST_FILE).read_text())
-    except (OSError, ValueError):
-        return "redo", "unreadable manifest"
+    damaged = damaged_file(row, layout.MANIFEST_FILE)
+    if damaged:
+        return "redo", damaged
+    saved = json.loads((row / layout.MANIFEST_FILE).read_text())
     if saved.get("episodes") != step.episodes or saved.get("seed") != TEST_SEED:
         return "redo", f"tested on {saved.get('episodes')} episodes, seed {saved.get('seed')}"
     if upgrade_spec_json(saved.get("sim", {})) != upgrade_spec_json(io.to_jsonable(spec.sim)):

@@ -159,7 +159,9 @@ def write(specs: list[ExperimentSpec], results_dir: Path) -> Path:
             sections.append(section(spec, results_dir, out_dir))
             names.append(spec.name)
     if not sections:
-        raise tables.NothingEvaluated(f"nothing evaluated in {results_dir}; run: gnc-meta evaluate")
+        which = f"for {', '.join(s.name for s in specs)} " if len(specs) < 4 else ""
+        raise tables.NothingEvaluated(f"nothing evaluated {which}in {results_dir}; run: gnc-meta evaluate "
+                                      + " ".join(s.name for s in specs if which) + layout.dir_option(results_dir))
     title = "gnc-meta: the paper's tables, ours beside the paper's"
     contents = "".join(f'<li><a href="#{_e(n)}">{_e(n)}</a></li>' for n in names)
     page = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8"/>', f"<title>{_e(title)}</title>",

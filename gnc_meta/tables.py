@@ -60,7 +60,8 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
     ours = evaluated_policies(results_dir, spec.name)
     if not ours:
         raise NothingEvaluated(
-            f"nothing evaluated for {spec.name} in {results_dir}; run: gnc-meta evaluate {spec.name}")
+            f"nothing evaluated for {spec.name} in {results_dir}; run: gnc-meta evaluate {spec.name}"
+            + layout.dir_option(results_dir))
     paper = spec.paper
     names = sorted(set(ours) | set(paper.position_m if paper else ()), key=sort_key)
     unit = paper.velocity_unit if paper else "m/s"
@@ -204,8 +205,6 @@ def not_landed_notes(table: Table) -> list[str]:
 def stacked_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) -> list[str]:
     """One line per GRU row trained with the GRU weights drawn over the stacked gate matrices,
     before the per-gate default (docs/fidelity.md): it is not what `reproduce` would train now."""
-    import json
-
     from gnc_meta.learning import LEGACY_TRAIN
 
     notes = []
@@ -213,7 +212,7 @@ def stacked_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) ->
         manifest = layout.seed_dir(results_dir, spec.name, policy, 0) / layout.TRAIN_MANIFEST_FILE
         if not manifest.exists():
             continue
-        train = json.loads(manifest.read_text()).get("train", {})
+        train = io.read_json(manifest, fix="delete it and retrain the row (gnc-meta train --restart)").get("train", {})
         if train.get("recurrent") and train.get("gru_init", LEGACY_TRAIN["gru_init"]) == "stacked":
             notes.append(f"{row['label']}: trained with the GRU weights drawn over the stacked gate "
                          "matrices, before the per-gate default; gnc-meta reproduce retrains it.")

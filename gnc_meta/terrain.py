@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gnc_meta import io
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, terrain_bytes
 
 PDS_MISSING_BITS = 0xFF7FFFFB  # HiRISE DTM MISSING_CONSTANT (float32 bits, about -3.4e38)
@@ -216,7 +217,8 @@ def read_array(path: Path) -> Raster:
                 keys = data.files
                 key = "elevation" if "elevation" in keys else (keys[0] if len(keys) == 1 else None)
                 if key is None:
-                    raise TerrainError(f"{path} holds {', '.join(keys)}; it needs an 'elevation' array")
+                    held = f"the arrays {', '.join(keys)}" if keys else "no arrays"
+                    raise TerrainError(f"{path} holds {held}; it needs an 'elevation' array")
                 z = data[key]
     except TerrainError:
         raise
@@ -257,6 +259,9 @@ def fill_holes(z: np.ndarray) -> np.ndarray:
     return z
 
 
+RESAMPLE_BYTES_PER_POST = 8 * 8  # float64, with the bilinear blend's temporaries
+
+
 def resample(z: np.ndarray, spacing: tuple[float, float], posting: float) -> np.ndarray:
     """Bilinear resampling of a (rows, cols) map with post spacing (x, y) to square posts."""
     rows, cols = z.shape
@@ -265,6 +270,10 @@ def resample(z: np.ndarray, spacing: tuple[float, float], posting: float) -> np.
     if nx < 2 or ny < 2:
         raise TerrainError(f"a {rows} x {cols} map at {spacing[0]:g} x {spacing[1]:g} m posts is smaller than "
                            f"two {posting:g} m posts; pick a finer --posting")
+    need = nx * ny * RESAMPLE_BYTES_PER_POST
+    if need > io.available_memory_bytes():
+        raise TerrainError(f"at {posting:g} m posts the map would be {ny:,} x {nx:,} posts, about "
+                           f"{need / 2**30:,.1f} GiB to build; pick a coarser --posting")
     fx = np.minimum(np.arange(nx) * posting / spacing[0], cols - 1)
     fy = np.minimum(np.arange(ny) * posting / spacing[1], rows - 1)
     j, i = np.minimum(fx.astype(int), cols - 2), np.minimum(fy.astype(int), rows - 2)

@@ -73,7 +73,7 @@ def tuned_config(spec: ExperimentSpec, results_dir: Path) -> DrdvConfig:
     path = layout.tuning_path(results_dir, spec.name)
     if spec.drdv is None or not path.exists():
         return spec.drdv
-    fix = f"delete it and tune again: gnc-meta tune-drdv {spec.name}"
+    fix = f"delete it and tune again: gnc-meta tune-drdv {spec.name}{layout.dir_option(results_dir)}"
     record = io.read_json(path, fix)
     g = record.get("best_gravity_mps2") if isinstance(record, dict) else None
     if not isinstance(g, (int, float)) or not 0 < g < math.inf:

@@ -65,6 +65,7 @@ def test_evaluate_and_run_refuse_bad_input_before_importing_torch(tmp_path):
     name = next(iter(experiments.REGISTRY))
     cases = [["evaluate", "no-such-experiment"], ["evaluate", name, "-p", "no-such-policy"],
              ["evaluate", name, "--episodes", "0"], ["evaluate", name, "--threads", "0"],
+             ["evaluate", name, "--threads", "100000"], ["run", name, "--threads", "100000"],
              ["evaluate", name, "-p", "gru60", "--results-dir", str(tmp_path)],
              ["run", name, "--steps", "0"], ["run", name, "--episodes", "0"], ["run", name, "--policy", "xyz"]]
     code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli\n"

@@ -103,18 +103,33 @@ def test_sb3_agent_replays_in_the_gym_env(sb3_agent):
         obs, *_ = env.step(theirs)
 
 
+def _zip_of(entries: dict[str, bytes]) -> bytes:
+    import io
+    import zipfile
+
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for name, data in entries.items():
+            archive.writestr(name, data)
+    return buffer.getvalue()
+
+
 @pytest.mark.parametrize("name, content, needle", [
     ("agent.zip", b"not a zip", "cannot read"),
-    ("agent.pt2", b"nor a program", "cannot run"),
+    ("agent.zip", _zip_of({"notes.txt": b"hello"}), "not a Stable-Baselines3 model"),
+    ("agent.pt2", b"nor a program", "cannot load"),
+    ("agent.pt2", _zip_of({"notes.txt": b"hello"}), "cannot load"),
     ("agent.onnx", b"", ".zip"),
 ])
-def test_bad_policy_files(tmp_path, name, content, needle):
+def test_bad_policy_files(tmp_path, capfd, name, content, needle):
+    """One line each, and no traceback from the library either (torch.export logs one)."""
     if name.endswith(".zip"):
         pytest.importorskip("stable_baselines3")
     path = tmp_path / name
     path.write_bytes(content)
     assert_user_error(invoke("evaluate", "exp1", "--policy-file", path, "--results-dir", tmp_path), needle)
     assert_user_error(invoke("evaluate", "--policy-file", path, "--results-dir", tmp_path), "experiment")
+    assert "Traceback" not in capfd.readouterr().err
 
 
 def test_policy_file_with_wrong_observation(sb3_agent, tmp_path):

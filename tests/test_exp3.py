@@ -105,6 +105,7 @@ def test_altimeter_accuracy_table(tmp_path):
     assert "Altimeter Error" in result.output
     assert_user_error(invoke("altimeter-accuracy", "--experiment", "exp1", "--results-dir", tmp_path), "terrain")
     assert_user_error(invoke("altimeter-accuracy", "--rays", 0, "--results-dir", tmp_path), "--rays")
+    assert_user_error(invoke("altimeter-accuracy", "--rays", 10**12, "--results-dir", tmp_path), "memory", "--rays")
     assert_user_error(invoke("altimeter-accuracy", "--max-offset-m", -1, "--results-dir", tmp_path), "--max-offset-m")
     assert_ok(invoke("altimeter-accuracy", "--rays", 100, "--max-offset-m", 500, "--results-dir", tmp_path))
     near = pd.read_csv(tmp_path / "altimeter-accuracy@max_offset_m=500" / "table.csv")

@@ -216,6 +216,77 @@ def test_resume_with_no_checkpoint_leaves_no_directory(tmp_path):
     assert not results.exists()
 
 
+def test_a_resume_never_undoes_updates_and_keeps_its_own_budget(tmp_path):
+    """--resume with an --episodes below what the checkpoint has trained is refused (it
+    would end a training with a manifest that misstates its budget); --resume without
+    --episodes continues to the budget the training started with, not the experiment's."""
+    with pytest.raises(KeyboardInterrupt):  # interrupted after 30 of 60 updates, checkpointed
+        train_tiny(tmp_path, cfg=replace(TINY, checkpoint_every=10),
+                   on_update=lambda row: (_ for _ in ()).throw(KeyboardInterrupt) if row["update"] == 30 else None)
+    assert checkpoint(tmp_path)["update"] == 30
+    with pytest.raises(train_mod.CheckpointError, match="more than --episodes"):
+        train_tiny(tmp_path, cfg=replace(TINY, episodes=20), resume=True)
+    assert checkpoint(tmp_path)["update"] == 30  # untouched
+    assert train_mod.started_budget(tmp_path, FAST, MLP, 0) == TINY.episodes
+    assert train_mod.started_budget(tmp_path, FAST, MLP, 1) is None  # no checkpoint of seed 1
+
+
+def test_bracketed_text_in_an_error_is_printed_as_written(tmp_path):
+    """Error lines are printed through rich: text in [brackets] (a library's message, a path)
+    must come out as written, not be taken for markup and dropped."""
+    weird = tmp_path / "[bold]x"
+    weird.write_text("")  # a file where a results directory should be
+    message = assert_user_error(invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 5, "--results-dir", weird))
+    assert "[bold]x" in message
+
+
+def test_too_many_threads_are_refused_up_front(tmp_path):
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    for command in (("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 5), ("train", SPEC.name, "--policy", "mlp")):
+        assert_user_error(invoke(*command, "--threads", cores + 1, "--results-dir", tmp_path), "--threads")
+        assert_user_error(invoke(*command, "--threads", 100_000, "--results-dir", tmp_path), "--threads")
+
+
+def test_results_that_cannot_be_written_are_refused_before_the_work(tmp_path, monkeypatch):
+    """A row directory that is a file, a --results-dir that is a file: refused before any
+    episode runs or any grid is tuned, not after."""
+    def no_work(*args, **kwargs):
+        raise AssertionError("the work ran before the results directory was checked")
+
+    monkeypatch.setattr(evaluation, "run_episodes", no_work)
+    (tmp_path / DRDV_SPEC.name).write_text("")  # where the experiment's directory should be
+    assert_user_error(invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 5, "--results-dir", tmp_path),
+                      DRDV_SPEC.name)
+    assert_user_error(invoke("run", DRDV_SPEC.name, "--policy", "drdv", "--eval-episodes", 5,
+                             "--results-dir", tmp_path), DRDV_SPEC.name)
+    from gnc_meta import tuning
+
+    monkeypatch.setattr(tuning, "tune", no_work)
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert_user_error(invoke("tune-drdv", TUNED_SPEC.name, "-n", 2, "--results-dir", afile), "afile")
+    for command in (("table", DRDV_SPEC.name), ("report", DRDV_SPEC.name)):
+        assert_user_error(invoke(*command, "--results-dir", afile), "is a file")
+
+
+def test_a_run_checks_its_test_size_before_training(tmp_path, monkeypatch):
+    monkeypatch.setattr(train_mod, "train", lambda *a, **k: pytest.fail("trained before checking --eval-episodes"))
+    assert_user_error(invoke("run", SPEC.name, "--policy", "mlp", "--episodes", 10, "--eval-episodes", 10**12,
+                             "--results-dir", tmp_path), "memory")
+
+
+@pytest.mark.parametrize("high", ["inf", "nan"])
+def test_tuning_bounds_must_be_finite(tmp_path, high):
+    assert_user_error(invoke("tune-drdv", TUNED_SPEC.name, "-n", 2, "--high", high, "--results-dir", tmp_path),
+                      "--high")
+
+
+def test_hints_keep_the_results_directory(tmp_path):
+    """A suggested command acts on the same results: it carries a non-default --results-dir."""
+    message = assert_user_error(invoke("evaluate", SPEC.name, "-p", "mlp", "-n", 5, "--results-dir", tmp_path))
+    assert f"gnc-meta train {SPEC.name} --policy mlp --results-dir {tmp_path}" in message
+
+
 # ----- 3: non-finite and out-of-range values ------------------------------------
 
 def save_policy_file(results: Path, spec, obs_dim: int | None = None, nan: bool = False, pid: PolicyId = MLP):
@@ -300,6 +371,17 @@ def test_variants_are_range_checked(tmp_path, key):
     assert not any(tmp_path.iterdir())
 
 
+def test_a_variant_gives_each_option_once(tmp_path):
+    """NAME@k=a,k=b is refused rather than quietly taken as k=b."""
+    from gnc_meta.experiments.variants import variant
+
+    spec = next(s for s in experiments.REGISTRY.values() if s.options)
+    key = next(iter(spec.options))
+    once = variant(spec, **{key: 3.0 if key != "failure_prob" else 0.25}).name  # a valid value, as in the round trip
+    experiments.get_variant(once)
+    assert_user_error(invoke("table", f"{once},{once.partition('@')[2]}", "--results-dir", tmp_path), "twice")
+
+
 def test_a_variant_needs_an_option_of_its_experiment(tmp_path):
     without = next(s for s in experiments.REGISTRY.values() if not s.options and s.drdv is not None)
     key = next(iter(SIM_OPTIONS))
@@ -340,6 +422,13 @@ def test_huge_episode_counts_are_refused_up_front(tmp_path, episodes):
     started = time.perf_counter()
     assert_user_error(invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", episodes, "--results-dir", tmp_path),
                       "memory", "at most")
+    # plot draws its episodes from a test set of that size, so the same limit holds
+    assert_user_error(invoke("plot", DRDV_SPEC.name, "--policy", "drdv", "--test-episodes", episodes,
+                             "--results-dir", tmp_path), "memory", "at most")
+    # a training budget that large is a typo (decades of CPU), refused before anything starts
+    assert_user_error(invoke("train", SPEC.name, "--policy", "mlp", "--episodes", episodes * 1000,
+                             "--results-dir", tmp_path), "--episodes")
+    assert not (tmp_path / SPEC.name).exists()
     assert time.perf_counter() - started < 10
 
 
@@ -399,6 +488,17 @@ def test_corrupt_summary(tmp_path, evaluated, content):
     shutil.copytree(evaluated, tmp_path / "r")
     (tmp_path / "r" / DRDV_SPEC.name / "drdv" / "summary.json").write_bytes(content)
     assert_user_error(invoke("table", DRDV_SPEC.name, "--results-dir", tmp_path / "r"), "summary.json", "evaluate")
+
+
+def test_corrupt_train_manifest(tmp_path, evaluated):
+    """The tables read each row's train manifest (for a note): a truncated one is one line."""
+    import shutil
+
+    shutil.copytree(evaluated, tmp_path / "r")
+    (tmp_path / "r" / DRDV_SPEC.name / "drdv" / "train_manifest.json").write_bytes(b"{\"train\": {\"recu")
+    for args in ((), ("--csv",), ("--seeds",)):
+        assert_user_error(invoke("table", DRDV_SPEC.name, *args, "--results-dir", tmp_path / "r"),
+                          "train_manifest.json")
 
 
 @pytest.mark.parametrize("content", [b"{not json", b"{}", b"{\"best_gravity_mps2\": \"x\"}",

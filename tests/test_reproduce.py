@@ -38,7 +38,8 @@ def _only(planned, kind, policy=CHEAP, seed=0):
 
 def test_seeds_parse_and_reject():
     assert plan.parse_seeds("0,1,2") == [0, 1, 2] == plan.parse_seeds("0-2") == plan.parse_seeds("2, 0,1,1")
-    for bad in ("a", "1-", "-1", "3-1", ""):
+    # too large for a torch seed, or more seeds than a plan takes (a huge range must not hang)
+    for bad in ("a", "1-", "-1", "3-1", "", "99999999999999999999", "0-99999999999999999999", "0-1000000"):
         with pytest.raises(UserError):
             plan.parse_seeds(bad)
 
@@ -69,10 +70,25 @@ def test_plan_sees_what_is_done_and_what_changed(tmp_path):
     # Another budget is another training; more test episodes another evaluation.
     assert _only(plan.plan(names, [0], tmp_path, 2 * EPISODES, TEST_EPISODES), "train").state == "redo"
     assert _only(plan.plan(names, [0], tmp_path, EPISODES, 2 * TEST_EPISODES), "evaluate").state == "redo"
-    # A policy file that is not the one tested makes its evaluation stale.
+    # A damaged summary (truncated, say) is not a done evaluation: it differs from its manifest.
+    summary = layout.seed_dir(tmp_path, SMALL.name, CHEAP) / layout.SUMMARY_FILE
+    good = summary.read_bytes()
+    summary.write_bytes(good[: len(good) // 2])
+    evaluation = _only(plan.plan(names, [0], tmp_path, EPISODES, TEST_EPISODES), "evaluate")
+    assert (evaluation.state, evaluation.reason) == ("redo", "summary.json differs from manifest.json")
+    summary.write_bytes(good)
+    # A policy file that is not the one trained and tested makes both stale.
     policy = layout.seed_dir(tmp_path, SMALL.name, CHEAP) / layout.POLICY_FILE
     policy.write_bytes(policy.read_bytes() + b"\0")
-    assert _only(plan.plan(names, [0], tmp_path, EPISODES, TEST_EPISODES), "evaluate").state == "redo"
+    after = plan.plan(names, [0], tmp_path, EPISODES, TEST_EPISODES)
+    assert (_only(after, "train").state, _only(after, "train").reason) == ("redo", "policy.pt differs from "
+                                                                            "train_manifest.json")
+    assert _only(after, "evaluate").state == "run"  # after the training it needs
+    # A train manifest from before it listed its files: the policy file is loaded instead.
+    manifest = layout.seed_dir(tmp_path, SMALL.name, CHEAP) / layout.TRAIN_MANIFEST_FILE
+    manifest.write_text(json.dumps({k: v for k, v in json.loads(manifest.read_text()).items() if k != "files"}))
+    policy.write_bytes(b"truncated")
+    assert _only(plan.plan(names, [0], tmp_path, EPISODES, TEST_EPISODES), "train").reason == "unreadable policy.pt"
 
 
 def test_an_interrupted_training_is_planned_as_resume_and_resumes(tmp_path):
@@ -106,7 +122,9 @@ def test_table_step_is_done_until_a_summary_changes(tmp_path):
     assert table_step().state == "done"
     summary = layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE
     summary.write_text(summary.read_text() + " ")
-    assert table_step().state == "redo"
+    # the summary no longer matches its manifest: the evaluation is redone, then the table
+    assert _only(planned(), "evaluate", "drdv").state == "redo"
+    assert (table_step().state, table_step().reason) == ("run", "after evaluate")
 
 
 def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):

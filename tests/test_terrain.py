@@ -86,7 +86,9 @@ def test_fill_holes_and_resample():
     ([str(MARS)], ["post spacing", "--source-posting"]),
     ([str(MARS), "--source-posting", "1.01", "--crop", "0,0,500,10"], ["--crop"]),
     ([str(MARS), "--source-posting", "1.01", "--posting", "500"], ["smaller than"]),
-    ([str(MARS), "--source-posting", "abc"], ["--source-posting"]),
+    ([str(MARS), "--source-posting", "abc"], ["--source-posting", "one number or 2"]),
+    ([str(MARS), "--source-posting", "inf"], ["--source-posting", "finite"]),
+    ([str(MARS), "--source-posting", "1.01", "--posting", "1e-6"], ["coarser --posting"]),  # refused, not built
     ([str(MARS), "--source-posting", "1.01", "--double", "z"], ["--double"]),
     ([str(DATA / "make_pds_fixture.py")], ["unknown DTM format"]),
 ])

@@ -111,6 +111,8 @@ def parse(name: str, get: Callable[[str], ExperimentSpec]) -> ExperimentSpec:
         if not eq or key not in spec.options:
             raise BadVariant(f"bad variant {item!r} in {name!r}; use key=value with key one of "
                              f"{', '.join(spec.options) or '(none: ' + base + ' has no options)'}")
+        if key in values:
+            raise BadVariant(f"{key} is given twice in {name!r}; give each option once")
         try:
             values[key] = float(value)
         except ValueError:

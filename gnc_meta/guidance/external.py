@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -99,9 +100,12 @@ def _load_sb3(path: Path):
                             "(and sb3-contrib for RecurrentPPO, TQC, ...)") from None
     try:
         data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
-        policy_class = data["policy_class"]
     except Exception as exc:
-        raise BadPolicyFile(f"cannot read {path} as a Stable-Baselines3 model ({exc})") from None
+        raise BadPolicyFile(f"cannot read {path} as a Stable-Baselines3 model ({_first_line(exc)})") from None
+    policy_class = data.get("policy_class") if isinstance(data, dict) else None
+    if not isinstance(policy_class, type):
+        raise BadPolicyFile(f"{path} is a zip file but not a Stable-Baselines3 model (it has no policy class); "
+                            "save one with model.save(PATH)")
     for module, name in SB3_ALGORITHMS:
         try:
             algorithm = getattr(importlib.import_module(module), name)
@@ -124,13 +128,31 @@ def _check_spaces(path: Path, model, spec: LanderSpec) -> None:
                             f"experiment has observations ({spec.obs_dim},) and actions ({LanderSim.act_dim},)")
 
 
+def _first_line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
 def _load_exported(path: Path, spec: LanderSpec) -> torch.nn.Module:
+    # torch.export.load logs the real error, with a traceback, then raises a vague one: keep the log's.
+    logged: list[logging.LogRecord] = []
+    capture = logging.Handler()
+    capture.emit = logged.append
+    export_log = logging.getLogger("torch.export")
+    handlers, propagate = export_log.handlers, export_log.propagate
+    export_log.handlers, export_log.propagate = [capture], False
     try:
         module = torch.export.load(str(path)).module()
+    except Exception as exc:
+        causes = [r.exc_info[1] for r in logged if r.exc_info and r.exc_info[1] is not None]
+        raise BadPolicyFile(f"cannot load {path} as a torch.export program ({_first_line(causes[-1] if causes else exc)}); "
+                            "write it with torch.export.save (docs/ecosystem.md)") from None
+    finally:
+        export_log.handlers, export_log.propagate = handlers, propagate
+    try:
         out = module(torch.zeros(2, spec.obs_dim))
     except Exception as exc:
         raise BadPolicyFile(f"cannot run {path} as a torch.export program on observations (N, {spec.obs_dim}) "
-                            f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+                            f"({_first_line(exc)})") from None
     if tuple(out.shape) != (2, LanderSim.act_dim):
         raise BadPolicyFile(f"{path} maps observations (N, {spec.obs_dim}) to {tuple(out.shape)[1:]}, "
                             f"not to actions (N, {LanderSim.act_dim})")

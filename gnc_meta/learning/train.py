@@ -71,6 +71,16 @@ class TrainResult:
     curve: pd.DataFrame
 
 
+def started_budget(results_dir: Path, spec: ExperimentSpec, policy: PolicyId, seed: int) -> int | None:
+    """The training budget (episodes) that the checkpoint of this row and seed was started
+    with: what a resume without --episodes continues to. None without a readable checkpoint."""
+    path = layout.seed_dir(results_dir, spec.name, policy.name, seed) / CHECKPOINT_FILE
+    try:
+        return int(load_checkpoint(path)["identity"]["train"]["episodes"])
+    except (CheckpointError, KeyError, TypeError, ValueError):
+        return None
+
+
 def load_checkpoint(path: Path) -> dict:
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
@@ -213,6 +223,11 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
             raise CheckpointError(
                 f"an unfinished training exists at {ckpt_path} (update {existing['update']}); "
                 "pass --resume to continue it or --restart to start over")
+        if existing["update"] > cfg.updates:  # a resume may extend the budget, never undo updates
+            done = existing["update"] * cfg.episodes_per_update
+            raise CheckpointError(
+                f"checkpoint {ckpt_path} has trained {done:,} episodes, more than --episodes {cfg.episodes:,}; "
+                f"resume with --episodes {done:,} or more, or without --episodes (its own budget)")
         pin_threads(existing.get("threads"))  # checkpoints before the field: the caller's count
         ppo.load_state_dict(existing["ppo"])
         sim_gen.set_state(existing["sim_gen"])

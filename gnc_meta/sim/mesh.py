@@ -53,6 +53,8 @@ def read_mesh(path: Path, file_type: str | None = None):
     import trimesh
 
     path = Path(path)
+    if path.is_dir():
+        raise ShapeError(f"{path} is a directory; give the shape model's file (.obj, .tab, .ply, .stl, ...)")
     if not path.is_file():
         raise ShapeError(f"shape model {path} not found; the committed models are in data/shapes/ "
                          "(data/shapes/PROVENANCE.md)")
