@@ -355,6 +355,10 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
         except KeyboardInterrupt:
             err_console.print("interrupted: checkpoint saved; continue with --resume")
             raise typer.Exit(130) from None
+        except UserError:  # refused before the first update: no empty bar above the error line
+            if not bar.tasks[task].completed:
+                bar.update(task, visible=False)
+            raise
         finally:
             if board is not None:
                 board.close()
