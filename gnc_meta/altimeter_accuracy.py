@@ -25,7 +25,6 @@ import pandas as pd
 import torch
 
 from gnc_meta import io, layout
-from gnc_meta.errors import UserError
 from gnc_meta.sim.heightfield import HeightFieldSurface
 from gnc_meta.sim.surfaces import HeightField
 
@@ -46,10 +45,7 @@ def out_name(max_offset_m: float | None) -> str:
 def accuracy(terrain: HeightField, rays: int = 10_000, seed: int = 0,
              max_offset_m: float | None = None) -> pd.DataFrame:
     """One row per elevation: ours (mean, std, max, miss %, wrong %) beside the paper's."""
-    need, have = rays * BYTES_PER_RAY, io.available_memory_bytes()
-    if need > have:
-        raise UserError(f"{rays:,} beams per elevation need about {need / 2**30:,.1f} GiB of memory and "
-                        f"{have / 2**30:,.1f} GiB is available; use at most about {have // BYTES_PER_RAY:,} --rays")
+    io.check_memory(rays, BYTES_PER_RAY, "beams per elevation", "use at most about {most:,} --rays")
     spec = replace(terrain, target_m=(0.0, 0.0, 0.0), cover_m=None)  # rays given in the DTM frame
     fast = HeightFieldSurface(replace(spec, model="fast"))
     exact = HeightFieldSurface(replace(spec, model="exact"), terrain=fast.terrain)

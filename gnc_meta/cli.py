@@ -168,13 +168,10 @@ def evaluate(
         raise UserError("nothing to evaluate; train a policy first: gnc-meta train EXPERIMENT")
     import torch
 
-    from gnc_meta.shapes import check_surfaces
-
-    from gnc_meta import evaluation
+    from gnc_meta import stages
 
     for spec in {spec.name: spec for spec, *_ in jobs}.values():
-        evaluation.check_memory(spec.sim, episodes)
-        check_surfaces(spec)  # a bad shape model is refused before anything is written
+        stages.check_before_work(spec, episodes)
     for spec, pid, train_seed, _ in jobs:  # where each row's results go, before any work
         ensure_dir(layout.seed_dir(results_dir, spec.name, pid.name, train_seed))
     torch.set_num_threads(threads)
@@ -317,7 +314,6 @@ def check_training_options(episodes: Optional[int], threads: int, seed: int) -> 
 
 def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restart: bool,
              results_dir: Path, threads: int, tensorboard: Optional[Path] = None):
-    check_training_options(episodes, threads, seed)
     import time
 
     import torch
@@ -419,6 +415,7 @@ def train_command(
     (training seed N >= 1: RESULTS_DIR/<experiment>/<policy>/seed<N>/). Trainings of 100 updates
     or more compile their rollout step with torch.compile first (5 to 35 s; GNC_META_COMPILE=0:
     never)."""
+    check_training_options(episodes, threads, seed)  # before torch is imported
     spec = get_experiment(experiment)
     pid = resolve_policy(policy, steps)
     if pid is None:
@@ -438,18 +435,13 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
     positive("--eval-episodes", eval_episodes)
     check_training_options(episodes, threads, seed)  # before torch is imported
     pid = resolve_policy(policy, steps)
-    from gnc_meta import stages
+    from gnc_meta import layout, stages
+    from gnc_meta.io import ensure_dir
     from gnc_meta.learning.train import check_resume_restart
 
     check_resume_restart(resume, restart)
     rows = [pid] if pid is not None else [parse_policy(name) for name in spec.policies]
-    from gnc_meta import evaluation, layout
-    from gnc_meta.io import ensure_dir
-
-    from gnc_meta.shapes import check_surfaces
-
-    evaluation.check_memory(spec.sim, eval_episodes)  # before hours of training, not after
-    check_surfaces(spec)  # a bad terrain or shape model is refused before anything is written
+    stages.check_before_work(spec, eval_episodes)  # before hours of training, not after
     for row in rows:
         ensure_dir(layout.seed_dir(results_dir, spec.name, row.name, seed if row.learned else 0))
     for row in rows:

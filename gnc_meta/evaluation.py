@@ -57,11 +57,8 @@ def bytes_per_episode(spec: LanderSpec) -> int:
 
 def check_memory(spec: LanderSpec, episodes: int) -> None:
     """Refuse a batch that cannot fit in memory, before allocating anything."""
-    need, have = episodes * bytes_per_episode(spec), io.available_memory_bytes()
-    if need > have:
-        raise TooManyEpisodes(
-            f"{episodes:,} test episodes need about {need / 2**30:,.1f} GiB of memory and "
-            f"{have / 2**30:,.1f} GiB is available; use at most about {have // bytes_per_episode(spec):,} episodes")
+    io.check_memory(episodes, bytes_per_episode(spec), "test episodes", "use at most about {most:,} episodes",
+                    TooManyEpisodes)
 
 
 def checked_action(controller: Controller, action: torch.Tensor) -> torch.Tensor:

@@ -257,6 +257,15 @@ def available_memory_bytes() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
+def check_memory(count: int, bytes_each: int, what: str, fix: str, error: type[Exception] = UserError) -> None:
+    """Refuse, before allocating, `count` items (`what`) of `bytes_each` that would not fit in the
+    available memory; `fix` says what to do, with {most}: how many would fit."""
+    need, have = count * bytes_each, available_memory_bytes()
+    if need > have:
+        raise error(f"{count:,} {what} need about {need / 2**30:,.1f} GiB of memory and {have / 2**30:,.1f} GiB "
+                    f"is available; " + fix.format(most=have // bytes_each))
+
+
 def code_version() -> dict[str, Any]:
     """Package version and, when run from a git checkout, the commit and whether it was dirty."""
     info: dict[str, Any] = {"package": gnc_meta.__version__}

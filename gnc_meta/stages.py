@@ -16,6 +16,15 @@ from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId
 
 
+def check_before_work(spec: ExperimentSpec, test_episodes: int) -> None:
+    """Refuse, before a command makes any directory or starts any work, a test batch that cannot
+    fit in memory and a missing, corrupt or changed terrain or shape model."""
+    from gnc_meta.shapes import check_surfaces
+
+    evaluation.check_memory(spec.sim, test_episodes)
+    check_surfaces(spec)
+
+
 def train_row(spec: ExperimentSpec, policy: PolicyId, seed: int, results_dir: Path, episodes: int | None = None,
               resume: bool = False, restart: bool = False, on_update: Callable[[dict], None] | None = None,
               **overrides):

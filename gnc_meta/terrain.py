@@ -270,10 +270,8 @@ def resample(z: np.ndarray, spacing: tuple[float, float], posting: float) -> np.
     if nx < 2 or ny < 2:
         raise TerrainError(f"a {rows} x {cols} map at {spacing[0]:g} x {spacing[1]:g} m posts is smaller than "
                            f"two {posting:g} m posts; pick a finer --posting")
-    need = nx * ny * RESAMPLE_BYTES_PER_POST
-    if need > io.available_memory_bytes():
-        raise TerrainError(f"at {posting:g} m posts the map would be {ny:,} x {nx:,} posts, about "
-                           f"{need / 2**30:,.1f} GiB to build; pick a coarser --posting")
+    io.check_memory(nx * ny, RESAMPLE_BYTES_PER_POST, f"posts ({ny:,} x {nx:,} at {posting:g} m)",
+                    "pick a coarser --posting", TerrainError)
     fx = np.minimum(np.arange(nx) * posting / spacing[0], cols - 1)
     fy = np.minimum(np.arange(ny) * posting / spacing[1], rows - 1)
     j, i = np.minimum(fx.astype(int), cols - 2), np.minimum(fy.astype(int), rows - 2)
