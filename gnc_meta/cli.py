@@ -255,7 +255,7 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
     if heights:
         console.print(f"[dim]touchdown height above the shape model (m), mean / σ / min / max:[/] {heights}",
                       highlight=False)
-    for note in tables.not_landed_notes(built[0]) + tables.stacked_init_notes(built[0], spec, results_dir):
+    for note in tables.not_landed_notes(built[0]) + tables.gru_init_notes(built[0], spec, results_dir):
         console.print(f"[yellow]note[/] {note}", highlight=False)
     if latex:
         console.print(tables.to_latex(spec, built), markup=False, highlight=False)

@@ -202,9 +202,10 @@ def not_landed_notes(table: Table) -> list[str]:
     return notes
 
 
-def stacked_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) -> list[str]:
-    """One line per GRU row trained with the GRU weights drawn over the stacked gate matrices,
-    before the per-gate default (docs/fidelity.md): it is not what `reproduce` would train now."""
+def gru_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) -> list[str]:
+    """One line per GRU row trained with a GRU weight init other than the default (the
+    authors' stacked draw, docs/fidelity.md): it is not what `reproduce` would train now."""
+    from gnc_meta.guidance import GRU_INIT as default
     from gnc_meta.learning import LEGACY_TRAIN
 
     notes = []
@@ -213,9 +214,10 @@ def stacked_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) ->
         if not manifest.exists():
             continue
         train = io.read_json(manifest, fix="delete it and retrain the row (gnc-meta train --restart)").get("train", {})
-        if train.get("recurrent") and train.get("gru_init", LEGACY_TRAIN["gru_init"]) == "stacked":
-            notes.append(f"{row['label']}: trained with the GRU weights drawn over the stacked gate "
-                         "matrices, before the per-gate default; gnc-meta reproduce retrains it.")
+        init = train.get("gru_init", LEGACY_TRAIN["gru_init"])
+        if train.get("recurrent") and init != default:
+            notes.append(f"{row['label']}: trained with the {init!r} GRU weight init, not the default "
+                         f"{default!r}; gnc-meta reproduce retrains it.")
     return notes
 
 

@@ -362,7 +362,9 @@ def test_gru_init_is_part_of_a_gru_runs_identity_only():
     for name, counts in (("mlp", False), ("gru20", True)):
         pid = parse_policy(name)
         new = run_identity(spec, pid, config_for(pid, 300, spec), 0)
-        old = run_identity(spec, pid, config_for(pid, 300, spec, gru_init="stacked"), 0)
-        del old["train"]["gru_init"]  # written before the field existed: trained stacked
-        assert same_run(old, new, ignore_budget=False) is not counts
-        assert run_differences(old, new) == (["gru_init: stacked -> per_gate"] if counts else [])
+        per_gate = run_identity(spec, pid, config_for(pid, 300, spec, gru_init="per_gate"), 0)
+        assert same_run(per_gate, new, ignore_budget=False) is not counts
+        assert run_differences(per_gate, new) == (["gru_init: per_gate -> stacked"] if counts else [])
+        legacy = run_identity(spec, pid, config_for(pid, 300, spec), 0)
+        del legacy["train"]["gru_init"]  # written before the field existed: trained stacked
+        assert same_run(legacy, new, ignore_budget=False)

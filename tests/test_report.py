@@ -72,7 +72,8 @@ def test_report_renders_in_a_headless_browser(report, tmp_path):
 
 
 def test_tables_name_the_gru_rows_trained_with_the_stacked_init(tmp_path):
-    """Rows whose training predates the per-gate GRU init get a note; MLPs and per-gate GRUs not."""
+    """GRU rows trained with a GRU init other than the default (stacked) get a note; MLPs and
+    GRUs trained stacked (recorded, or before the field existed) do not."""
     import pandas as pd
 
     from gnc_meta import tables
@@ -86,5 +87,5 @@ def test_tables_name_the_gru_rows_trained_with_the_stacked_init(tmp_path):
         (row / layout.TRAIN_MANIFEST_FILE).write_text(json.dumps({"train": train}))
     frame = pd.DataFrame({"label": ["RL", "Meta-RL 20", "Meta-RL 60", "DR/DV"]},
                          index=pd.Index(["mlp", "gru20", "gru60", "drdv"], name="policy"))
-    notes = tables.stacked_init_notes(tables.Table("position", "", "m", 1, frame), spec, tmp_path)
-    assert len(notes) == 1 and notes[0].startswith("Meta-RL 20:")
+    notes = tables.gru_init_notes(tables.Table("position", "", "m", 1, frame), spec, tmp_path)
+    assert len(notes) == 1 and notes[0].startswith("Meta-RL 60:") and "'per_gate'" in notes[0]

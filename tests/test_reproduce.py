@@ -160,11 +160,12 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
 def test_committed_results_are_up_to_date():
     """A fresh clone's results: the steps of every committed table row are done (nothing
     would retrain or re-evaluate), so the code still accepts what produced them. The one
-    exception is named: GRU rows trained before the per-gate weight init became the default
-    (LEGACY_TRAIN), which reproduce retrains; their only difference must be that init."""
+    exception is named: GRU rows still trained with the per-gate weight init, before the
+    authors' stacked draw became the default, which reproduce retrains; their only difference
+    must be that init."""
     from gnc_meta import tables
 
-    legacy = "trained with another configuration (gru_init: stacked -> per_gate)"
+    legacy = "trained with another configuration (gru_init: per_gate -> stacked)"
     results = Path(__file__).resolve().parent.parent / "results"
     stale, checked = [], 0
     for spec in experiments.REGISTRY.values():

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from gnc_meta.errors import UserError
+from gnc_meta.guidance import GRU_INIT, GRU_INITS
 from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.contract import PolicyContract
@@ -57,14 +58,9 @@ class ObsScaler(nn.Module):
         return scaled.float()
 
 
-GRU_INITS = ("stacked", "per_gate")
-
-
-def _init(module: nn.Module, gru_init: str = "per_gate") -> None:
+def _init(module: nn.Module, gru_init: str = GRU_INIT) -> None:
     """Xavier-normal weights, zero biases. A GRU's weight_ih / weight_hh stack its three gates'
-    (H, in) matrices: "stacked" draws over the (3H, in) stack (fan_out 3H), "per_gate" over
-    each gate's block, as a GRU written gate by gate would (std 1.37 to 1.41 times larger
-    for the paper's sizes)."""
+    (H, in) matrices: `gru_init` says whether to draw over the stack or per gate (GRU_INITS)."""
     if gru_init not in GRU_INITS:
         raise ValueError(f"gru_init must be one of {GRU_INITS}, got {gru_init!r}")
     for name, p in module.named_parameters():
@@ -119,7 +115,7 @@ class PolicyNet(nn.Module):
     """Gaussian policy: mean from the trunk, diagonal log-variance a free parameter."""
 
     def __init__(self, obs_dim: int, act_dim: int, recurrent: bool, log_var_init: float = -1.0,
-                 gru_init: str = "per_gate"):
+                 gru_init: str = GRU_INIT):
         super().__init__()
         self.trunk = Trunk(policy_sizes(obs_dim, act_dim), recurrent)
         self.log_var = nn.Parameter(torch.full((act_dim,), float(log_var_init)))
@@ -135,7 +131,7 @@ class PolicyNet(nn.Module):
 
 
 class ValueNet(nn.Module):
-    def __init__(self, obs_dim: int, recurrent: bool, gru_init: str = "per_gate"):
+    def __init__(self, obs_dim: int, recurrent: bool, gru_init: str = GRU_INIT):
         super().__init__()
         self.trunk = Trunk(value_sizes(obs_dim), recurrent)
         _init(self, gru_init)

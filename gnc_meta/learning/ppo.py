@@ -15,6 +15,7 @@ from typing import Callable, NamedTuple
 
 import torch
 
+from gnc_meta.guidance import GRU_INIT
 from gnc_meta.guidance.networks import ObsScaler, PolicyNet, ValueNet
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.spec import LanderSpec
@@ -71,12 +72,11 @@ class TrainConfig:
     just updated, with the old log-probabilities recomputed on them (the authors' code, per
     issue 9). Tried on exp1 GRU-20 at the full budget: no measurable effect (docs/findings.md),
     so off. False: fit on the observations as the policy saw them."""
-    gru_init: str = "per_gate"
-    """Xavier-normal draw of the GRU weights: over each gate's (H, in) matrix, as a GRU written
-    gate by gate has them (our reading of the paper's Xavier-normal weights), or "stacked" over
-    nn.GRU's (3H, in) stacks (std 27 to 29 % smaller; what we had, guidance/networks.py). On
-    exp1 per gate made the failure corner's misses rarer, 2.6 against 6 a training
-    (docs/fidelity.md, docs/findings.md)."""
+    gru_init: str = GRU_INIT
+    """Xavier-normal draw of the GRU weights (gnc_meta.guidance.GRU_INITS): "stacked", one draw
+    over each of nn.GRU's stacked gate matrices, as the authors' code does (REFERENCE.md), or
+    "per_gate", each gate's block on its own (our earlier reading; on exp1 it made the failure
+    corner's misses rarer and exp2's touchdowns faster, docs/findings.md)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
