@@ -127,7 +127,13 @@ def evaluate(
     policy_file: Optional[List[Path]] = typer.Option(
         None, "--policy-file", help="An agent trained elsewhere: a Stable-Baselines3 / sb3-contrib model (.zip) or a "
         "torch.export program (.pt2), see docs/ecosystem.md. Tested on the same episodes; its row is ext-<file stem>, "
-        "beside the paper's rows (repeatable; alone, only these are evaluated)."),
+        "beside the paper's rows (repeatable; alone, only these are evaluated). Such a file is code: "
+        "loading it runs the Python objects it holds, so it is opened only with --trust-policy-file."),
+    trust_policy_file: bool = typer.Option(
+        False, "--trust-policy-file", help="Open the --policy-file files although loading them runs the code they "
+        "hold (SB3 zips are cloudpickled objects; torch.export archives may hold pickles). Pass it only for files "
+        "from a source you trust. gnc-meta's own policy.pt and checkpoint.pt files hold tensors only and are "
+        "always safe to open."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
@@ -150,6 +156,11 @@ def evaluate(
                             "--policy-file FILE, and leave the row out of --policy")
     if policy_file and not experiment:
         raise UserError("--policy-file needs the experiment to test on, e.g. gnc-meta evaluate exp1 --policy-file FILE")
+    if policy_file:
+        from gnc_meta.guidance.external import check_trusted
+
+        for path in policy_file:
+            check_trusted(path, trust_policy_file)
     ensure_dir(results_dir)
     jobs = []
     for spec in specs if policy or not policy_file else ():  # --policy-file alone: the external agents only
@@ -163,7 +174,8 @@ def evaluate(
     if policy_file:
         from gnc_meta.guidance.external import load_external, row_for
 
-        jobs += [(spec, row_for(path), 0, load_external(path, spec.sim)) for spec in specs for path in policy_file]
+        jobs += [(spec, row_for(path), 0, load_external(path, spec.sim, trusted=True))
+                 for spec in specs for path in policy_file]
     if not jobs:
         raise UserError("nothing to evaluate; train a policy first: gnc-meta train EXPERIMENT")
     import torch
@@ -186,9 +198,9 @@ def table(
     latex: bool = typer.Option(False, "--latex", help="Print the LaTeX tables, and write them as --csv does."),
     csv: bool = typer.Option(False, "--csv", help="Write RESULTS_DIR/<experiment>/table.csv, table.tex and "
                              "table_manifest.json (and table_seeds.csv with --seeds)."),
-    seeds: bool = typer.Option(False, "--seeds", help="Also show, for rows trained with several seeds, the mean "
-                               "and max over training seeds of each statistic, and how many of each seed's cells are at or below "
-                               "the paper's (the table's row is seed 0)."),
+    seeds: bool = typer.Option(False, "--seeds", help="Also show each of the paper's cells (mean and max of |r_f| "
+                               "and |v_f|) over the training seeds: seed 0 (the table's row), the min / median / max, and "
+                               "whether the paper's value is reached by all seeds, some, or none (systematic)."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Print the paper's tables for an experiment (terminal |r| and |v|: mean, sigma, max) with
@@ -206,28 +218,27 @@ def print_seed_spread(spec, results_dir: Path, csv: bool = False) -> None:
 
     spread = tables.seed_spread(spec, results_dir)
     if spread.empty:
-        console.print(f"[dim]{spec.name}: no row has more than one evaluated training seed; train one with "
-                      f"gnc-meta run {spec.name} --policy mlp --seed 1{escape(layout.dir_option(results_dir))}[/]",
+        console.print(f"[dim]{spec.name}: no learned row is evaluated yet; train one with "
+                      f"gnc-meta run {spec.name} --policy mlp{escape(layout.dir_option(results_dir))}[/]",
                       highlight=False)
         return
-    unit = spec.paper.velocity_unit if spec.paper else "m/s"
-    rich_table = RichTable(title=f"{spec.name}: spread across training seeds (same test episodes)\n"
-                                 "[dim]mean over seeds / max over seeds[/]")
-    for column in ("policy", "seeds", "|r_f| μ (m)", "|r_f| max (m)", f"|v_f| μ ({unit})", f"|v_f| max ({unit})"):
-        rich_table.add_column(column, justify="left" if column in ("policy", "seeds") else "right", no_wrap=True)
-    vel_decimals = 1 if unit == "cm/s" else 2
+    from rich import box
+
+    rich_table = RichTable(box=box.SIMPLE_HEAD, padding=(0, 1), collapse_padding=True, pad_edge=False, title=f"{spec.name}: the paper's cells over training seeds (same test episodes)\n"
+                                 f"[dim]|r_f| in m, |v_f| in {spread['unit'].iloc[-1]}; reached: ours at or below the "
+                                 "paper's for all seeds, some, or none (systematic)[/]")
+    for column in ("policy", "cell", "seeds", "seed 0", "min / median / max", "paper", "reached"):
+        rich_table.add_column(column, justify="left" if column in ("policy", "cell", "reached") else "right",
+                              no_wrap=True)
     for _, row in spread.iterrows():
-        cells = []
-        for quantity, decimals in (("position", 1), ("velocity", vel_decimals)):
-            for stat in tables.SPREAD_STATS:
-                cells.append(f"{tables.fmt(row[f'{quantity}_{stat}_over_seeds_mean'], decimals)} / "
-                             f"{tables.fmt(row[f'{quantity}_{stat}_over_seeds_max'], decimals)}")
-        rich_table.add_row(row["label"], row["seeds"], *cells)
+        spread_text = " / ".join(tables.fmt_cell(row, row[k]) for k in ("min", "median", "max"))
+        style = "bold red" if row["reached"] == tables.REACHED[2] else ""
+        rich_table.add_row(row.name, row["cell"], str(len(row["seeds"].split(","))),
+                           tables.fmt_cell(row, row["seed0"]), spread_text, tables.fmt_cell(row, row["paper"]),
+                           f"[{style}]{row['reached']}[/]" if style else row["reached"])
     console.print(rich_table)
-    if "paper_cells" in spread.columns:
-        matches = "; ".join(f"{row['label']} {tables.fmt_paper_cells(row)}" for _, row in spread.iterrows())
-        console.print(f"cells at or below the paper's (mean and max of |r_f| and |v_f|), seed by seed: {matches}",
-                      highlight=False)
+    counts = spread["reached"].value_counts()
+    console.print("cells: " + ", ".join(f"{counts.get(k, 0)} {k}" for k in tables.REACHED), highlight=False)
     if csv:
         console.print(f"wrote {tables.write_seed_spread(spec, spread, results_dir)}")
 

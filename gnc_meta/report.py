@@ -3,7 +3,7 @@ HTML (results/report/index.html) and its Markdown twin (index.md).
 
 Per experiment: the paper's two tables with our cells marked where they are worse than the
 paper's (every statistic is lower-is-better), the share of test episodes within the
-landing limits, the spread across training seeds, each row's training time and machine from
+landing limits, each paper cell over the training seeds (systematic gaps listed on top), each row's training time and machine from
 its train_manifest.json, links to every manifest, and the figures `gnc-meta plot` wrote
 (learning curves, sampled trajectories). The HTML is well-formed XML (every element
 closed) so that a plain XML parser can check it; it needs no server and no script.
@@ -100,21 +100,24 @@ def section(spec: ExperimentSpec, results_dir: Path, out_dir: Path) -> Section:
 
     spread = tables.seed_spread(spec, results_dir)
     if not spread.empty:
-        with_paper = "paper_cells" in spread.columns
-        h += ["<h3>Spread across training seeds (mean / max over seeds)</h3>", "<table>",
-              "<tr><th>policy</th><th>seeds</th><th>|r_f| μ</th><th>|r_f| max</th><th>|v_f| μ</th><th>|v_f| max</th>"
-              + ("<th>≤ paper, per seed</th>" if with_paper else "") + "</tr>"]
-        m += ["### Spread across training seeds (mean / max over seeds)", "",
-              "| policy | seeds | \\|r_f\\| μ | \\|r_f\\| max | \\|v_f\\| μ | \\|v_f\\| max |"
-              + (" ≤ paper, per seed |" if with_paper else ""), "|---|---|---|---|---|---|" + ("---|" if with_paper else "")]
+        h += ["<h3>The paper's cells over training seeds</h3>",
+              '<p class="dim">seed 0 is the table\'s row; reached: ours at or below the paper\'s for all seeds, '
+              "some, or none (systematic)</p>", "<table>",
+              "<tr><th>policy</th><th>cell</th><th>seeds</th><th>seed 0</th><th>min / median / max</th>"
+              "<th>paper</th><th>reached</th></tr>"]
+        m += ["### The paper's cells over training seeds", "",
+              "Seed 0 is the table's row; reached: ours at or below the paper's for all seeds, some, or none "
+              "(systematic).", "",
+              "| policy | cell | seeds | seed 0 | min / median / max | paper | reached |", "|---|---|---|---|---|---|---|"]
         for _, row in spread.iterrows():
-            cells = [f"{tables.fmt(row[f'{q}_{s}_over_seeds_mean'], 2)} / {tables.fmt(row[f'{q}_{s}_over_seeds_max'], 2)}"
-                     for q in ("position", "velocity") for s in tables.SPREAD_STATS]
-            if with_paper:
-                cells.append(tables.fmt_paper_cells(row))
-            h.append(f"<tr><td>{_e(row['label'])}</td><td>{_e(row['seeds'])}</td>"
-                     + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-            m.append(f"| {row['label']} | {row['seeds']} | " + " | ".join(cells) + " |")
+            cells = [f"{row['cell']} ({row['unit']})", row["seeds"], tables.fmt_cell(row, row["seed0"]),
+                     " / ".join(tables.fmt_cell(row, row[k]) for k in ("min", "median", "max")),
+                     tables.fmt_cell(row, row["paper"]), row["reached"]]
+            worse = row["reached"] == tables.REACHED[2]
+            h.append(f"<tr><td>{_e(row['label'])}</td>" + "".join(f"<td>{_e(c)}</td>" for c in cells[:-1])
+                     + (f'<td class="worse">{_e(cells[-1])}</td>' if worse else f"<td>{_e(cells[-1])}</td>") + "</tr>")
+            md = [c.replace("|", "\\|") for c in cells]
+            m.append(f"| {row['label']} | " + " | ".join(md[:-1] + [f"**{md[-1]}**" if worse else md[-1]]) + " |")
         h.append("</table>")
         m.append("")
 
@@ -153,11 +156,12 @@ def write(specs: list[ExperimentSpec], results_dir: Path) -> Path:
     """Write results/report/index.html and index.md (with a manifest) as one set; the
     experiments with nothing evaluated are left out (an error if that is all of them)."""
     out_dir = layout.report_dir(results_dir)
-    sections, names = [], []
+    sections, names, systematic = [], [], []
     for spec in specs:
         if tables.evaluated_policies(results_dir, spec.name):
             sections.append(section(spec, results_dir, out_dir))
             names.append(spec.name)
+            systematic += [f"{spec.name}: {cell}" for cell in tables.systematic_cells(tables.seed_spread(spec, results_dir))]
     if not sections:
         which = f"for {', '.join(s.name for s in specs)} " if len(specs) < 4 else ""
         raise tables.NothingEvaluated(f"nothing evaluated {which}in {results_dir}; run: gnc-meta evaluate "
@@ -168,11 +172,15 @@ def write(specs: list[ExperimentSpec], results_dir: Path) -> Path:
             f"<style>{STYLE}</style>", "</head>", "<body>", f"<h1>{_e(title)}</h1>",
             '<p class="dim">Gaudet, Linares &amp; Furfaro, <i>Adaptive Guidance and Integrated Navigation with '
             "Reinforcement Meta-Learning</i>. 10,000 test episodes per row unless stated.</p>",
-            f"<ul>{contents}</ul>"]
+            f"<ul>{contents}</ul>", f"<h2>Systematic gaps ({len(systematic)} cells)</h2>",
+            '<p class="dim">cells of the paper\'s tables that no evaluated training seed reaches</p>',
+            "<ul>" + "".join(f"<li>{_e(c)}</li>" for c in systematic) + "</ul>"]
     for s in sections:
         page += s.html
     page += ["</body>", "</html>", ""]
-    markdown = [f"# {title}", ""] + [line for s in sections for line in s.markdown]
+    markdown = ([f"# {title}", "", f"## Systematic gaps ({len(systematic)} cells)", "",
+                 "Cells of the paper's tables that no evaluated training seed reaches:", ""]
+                + [f"- {c}" for c in systematic] + [""] + [line for s in sections for line in s.markdown])
     files = {layout.REPORT_HTML_FILE: "\n".join(page).encode(), layout.REPORT_MARKDOWN_FILE: "\n".join(markdown).encode()}
     manifest = io.manifest("report", {"experiments": names}, {}, files)
     io.ensure_dir(out_dir)

@@ -93,8 +93,8 @@ def write_tables(spec: ExperimentSpec, results_dir: Path) -> list[Path]:
 
 
 def write_seed_spread(spec: ExperimentSpec, results_dir: Path) -> Path | None:
-    """Write table_seeds.csv (mean and max over training seeds of each row's statistics)
-    when some row has more than one evaluated training seed; None when none has."""
+    """Write table_seeds.csv (each paper cell over the training seeds, tables.seed_spread)
+    when some learned row is evaluated; None when none is."""
     from gnc_meta import tables
 
     spread = tables.seed_spread(spec, results_dir)

@@ -131,33 +131,67 @@ def paper_cells(spec: ExperimentSpec, name: str, summary: dict) -> tuple[int, in
     return hits, total
 
 
+SPREAD_CELLS = (("position", "position_m", "|r_f|"), ("velocity", "velocity_mps", "|v_f|"))
+REACHED = ("all", "some", "systematic")
+"""Whether the paper's value of a cell is reached (ours at or below it) by every evaluated
+training seed, by some, or by none: a "systematic" gap belongs to our training, not to the
+seed drawn (../shared/tools/seed_gap.py's rule)."""
+
+
 def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
-    """One row per learned policy with more than one evaluated training seed: for |r_f| (m)
-    and |v_f| (the table's unit), the mean and the max over seeds of each test statistic.
-    Columns: label, seeds, then <quantity>_<stat>_over_seeds_<mean|max>, then (where the paper
-    has the row) paper_cells: per seed, how many of its paper_cells_of cells (mean and max of
-    |r_f| and |v_f|) are at or below the paper's, e.g. "2,4,1"."""
+    """One row per cell of the paper's tables (mean and max of |r_f| and |v_f|, SPREAD_STATS)
+    of every learned policy with an evaluated training seed, in the table's units: the seeds,
+    seed 0's value, the min / median / max over seeds, the paper's value and `reached`
+    (REACHED; "--" where the paper has no value). The table's own row stays seed 0."""
     unit = spec.paper.velocity_unit if spec.paper else "m/s"
     rows = []
     for name in evaluated_policies(results_dir, spec.name):
         pid = parse_policy(name)
         seeds = layout.seeds_with(results_dir, spec.name, name, layout.SUMMARY_FILE)
-        if not pid.learned or len(seeds) < 2:
+        if not pid.learned or not seeds:
             continue
         summaries = [load_summary(layout.seed_dir(results_dir, spec.name, name, s)) for s in seeds]
         label = (spec.paper.labels.get(name) if spec.paper else None) or pid.label
-        row = {"policy": name, "label": label, "seeds": ",".join(map(str, seeds))}
-        for quantity, key, scale in (("position", "position_m", 1.0), ("velocity", "velocity_mps", VELOCITY_SCALE[unit])):
+        for quantity, key, symbol in SPREAD_CELLS:
+            scale = 1.0 if quantity == "position" else VELOCITY_SCALE[unit]
+            refs = (spec.paper.position_m if quantity == "position" else spec.paper.velocity) if spec.paper else {}
+            ref = refs.get(name)
             for stat in SPREAD_STATS:
                 values = pd.Series([summary[key][stat] * scale for summary in summaries])
-                row[f"{quantity}_{stat}_over_seeds_mean"] = values.mean()
-                row[f"{quantity}_{stat}_over_seeds_max"] = values.max()
-        counts = [paper_cells(spec, name, summary) for summary in summaries]
-        if counts[0][1]:
-            row["paper_cells"] = ",".join(str(hits) for hits, _ in counts)
-            row["paper_cells_of"] = counts[0][1]
-        rows.append(row)
+                paper = getattr(ref, stat) if ref else None
+                if paper is None:
+                    reached = "--"
+                else:
+                    hits = sum(at_or_below_paper(v, paper) for v in values)
+                    reached = REACHED[0] if hits == len(values) else REACHED[1] if hits else REACHED[2]
+                rows.append({"policy": name, "label": label, "cell": f"{symbol} {stat}", "quantity": quantity,
+                             "stat": stat, "unit": "m" if quantity == "position" else unit,
+                             "seeds": ",".join(map(str, seeds)),
+                             "seed0": values.iloc[0] if seeds[0] == 0 else float("nan"),
+                             "min": values.min(), "median": values.median(), "max": values.max(),
+                             "paper": paper, "reached": reached})
     return pd.DataFrame(rows).set_index("policy") if rows else pd.DataFrame()
+
+
+def systematic_cells(spread: pd.DataFrame) -> list[str]:
+    """'Meta-RL 20 steps |v_f| mean (1.45 to 1.62 m/s, paper 1.17; seeds 0,1,2)' for each
+    systematic cell of a seed_spread."""
+    if spread.empty:
+        return []
+    rows = spread[spread["reached"] == REACHED[2]]
+    out = []
+    for _, row in rows.iterrows():
+        low, high = fmt_cell(row, row["min"]), fmt_cell(row, row["max"])
+        values = low if low == high else f"{low} to {high}"
+        seeds = row["seeds"].split(",")
+        out.append(f"{row['label']} {row['cell']} ({values} {row['unit']}, paper {fmt_cell(row, row['paper'])}; "
+                   f"seed{'s' if len(seeds) > 1 else ''} {row['seeds']})")
+    return out
+
+
+def fmt_cell(row, value) -> str:
+    """A seed_spread value at the table's decimals (1 for m and cm/s, 2 for m/s)."""
+    return fmt(value, 2 if row["unit"] == "m/s" else 1)
 
 
 def write_seed_spread(spec: ExperimentSpec, spread: pd.DataFrame, results_dir: Path) -> Path:
@@ -223,12 +257,6 @@ def gru_init_notes(table: Table, spec: ExperimentSpec, results_dir: Path) -> lis
 
 def fmt(value, decimals: int) -> str:
     return "--" if value is None or pd.isna(value) else f"{value:.{decimals}f}"
-
-
-def fmt_paper_cells(row) -> str:
-    """A seed_spread row's per-seed matches, "2,4,1 of 4" ("--" where the paper has no row)."""
-    matched = row.get("paper_cells")
-    return f"{matched} of {int(row['paper_cells_of'])}" if isinstance(matched, str) else "--"
 
 
 def fmt_percent(fraction) -> str:

@@ -196,7 +196,8 @@ def test_training_seeds_have_their_own_directories_and_a_spread_table(tmp_path):
     assert_ok(invoke("run", name, "--policy", "mlp", "--episodes", 30, "--eval-episodes", 20, "--results-dir", results))
     row = results / name / "mlp"
     seed0_policy = (row / "policy.pt").read_bytes()
-    assert "no row has more than one" in assert_ok(invoke("table", name, "--seeds", "--results-dir", results)).output
+    one = assert_ok(invoke("table", name, "--seeds", "--results-dir", results)).output
+    assert "over training seeds" in one
     assert_ok(invoke("run", name, "--policy", "mlp", "--seed", 1, "--episodes", 30, "--eval-episodes", 20,
                      "--results-dir", results))
     assert (row / "policy.pt").read_bytes() == seed0_policy
@@ -206,8 +207,9 @@ def test_training_seeds_have_their_own_directories_and_a_spread_table(tmp_path):
     assert m0["seed"] == m1["seed"] == 0  # the same test episodes
     assert m1["train_seed"] == 1 and s0 != s1
     out = assert_ok(invoke("table", name, "--seeds", "--csv", "--results-dir", results)).output
-    assert "spread across training seeds" in out
-    spread = pd.read_csv(results / name / "table_seeds.csv")
-    assert spread["seeds"].tolist() == ["0,1"]
+    assert "over training seeds" in out
+    spread = pd.read_csv(results / name / "table_seeds.csv").set_index("cell")
+    assert set(spread["seeds"]) == {"0,1"}
     worst = max(s0["position_m"]["max"], s1["position_m"]["max"])
-    assert spread["position_max_over_seeds_max"].iloc[0] == pytest.approx(worst, rel=1e-5)
+    assert spread.loc["|r_f| max", "max"] == pytest.approx(worst, rel=1e-5)
+    assert spread.loc["|r_f| max", "seed0"] == pytest.approx(s0["position_m"]["max"], rel=1e-5)

@@ -63,14 +63,14 @@ def test_cleanrl_example_and_its_row(tmp_path):
     example("cleanrl_ppo").main(["--num-envs", "4", "--num-steps", "8", "--total-timesteps", "32",
                                  "--num-minibatches", "2", "--update-epochs", "1", "--out", str(out)])
     results = tmp_path / "results"
-    assert_ok(invoke("evaluate", "mars", "--policy-file", out, "--episodes", 20, "--results-dir", results))
+    assert_ok(invoke("evaluate", "mars", "--policy-file", out, "--trust-policy-file", "--episodes", 20, "--results-dir", results))
     summary = json.loads((results / "mars" / "ext-tiny_cleanrl" / "summary.json").read_text())
     assert summary["episodes"] == 20
 
 
 def test_sb3_agent_gets_a_row_beside_the_papers(sb3_agent, tmp_path):
     results = tmp_path / "results"
-    assert_ok(invoke("evaluate", "exp1", "-p", "drdv", "--policy-file", sb3_agent, "--episodes", 30,
+    assert_ok(invoke("evaluate", "exp1", "-p", "drdv", "--policy-file", sb3_agent, "--trust-policy-file", "--episodes", 30,
                      "--results-dir", results))
     row = results / "exp1" / "ext-tiny_ppo"
     summary = json.loads((row / "summary.json").read_text())
@@ -93,7 +93,7 @@ def test_sb3_agent_replays_in_the_gym_env(sb3_agent):
     from gnc_meta.guidance.external import load_external
 
     model = PPO.load(sb3_agent, device="cpu")
-    controller = load_external(sb3_agent, experiments.get("exp1").sim)
+    controller = load_external(sb3_agent, experiments.get("exp1").sim, trusted=True)
     env = make_env("exp1")
     obs, _ = env.reset(seed=3)
     for _ in range(5):
@@ -127,14 +127,15 @@ def test_bad_policy_files(tmp_path, capfd, name, content, needle):
         pytest.importorskip("stable_baselines3")
     path = tmp_path / name
     path.write_bytes(content)
-    assert_user_error(invoke("evaluate", "exp1", "--policy-file", path, "--results-dir", tmp_path), needle)
+    assert_user_error(invoke("evaluate", "exp1", "--policy-file", path, "--trust-policy-file", "--results-dir", tmp_path),
+                      needle)
     assert_user_error(invoke("evaluate", "--policy-file", path, "--results-dir", tmp_path), "experiment")
     assert "Traceback" not in capfd.readouterr().err
 
 
 def test_policy_file_with_wrong_observation(sb3_agent, tmp_path):
     # exp5 (asteroid) observes 4 features; the agent was trained on exp1's 5
-    assert_user_error(invoke("evaluate", "exp5", "--policy-file", sb3_agent, "--results-dir", tmp_path),
+    assert_user_error(invoke("evaluate", "exp5", "--policy-file", sb3_agent, "--trust-policy-file", "--results-dir", tmp_path),
                       "observations")
 
 

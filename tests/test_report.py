@@ -11,6 +11,7 @@ import pytest
 
 from cli_helpers import assert_ok, assert_user_error, invoke
 from gnc_meta import experiments, layout
+from gnc_meta.guidance.catalog import parse_policy
 
 # An experiment whose paper table has a DR/DV row, so that ours can be marked against it.
 SPEC = next(s for s in experiments.REGISTRY.values()
@@ -33,7 +34,9 @@ def test_report_is_well_formed_and_holds_the_tables(report):
     out = layout.report_dir(report)
     root = parse(out / layout.REPORT_HTML_FILE)
     assert root.tag == "html"
-    assert [h.text for h in root.iter("h2")] == [SPEC.name]  # only what was evaluated
+    headings = [h.text for h in root.iter("h2")]
+    assert headings[0] == "Systematic gaps (0 cells)"  # DR/DV only: no learned cell
+    assert headings[1:] == [SPEC.name]  # only what was evaluated
     captions = [h.text for h in root.iter("h3")]
     assert SPEC.paper.position_caption in captions and SPEC.paper.velocity_caption in captions
     summary = json.loads((layout.row_dir(report, SPEC.name, "drdv") / layout.SUMMARY_FILE).read_text())
@@ -89,3 +92,35 @@ def test_tables_name_the_gru_rows_trained_with_the_stacked_init(tmp_path):
                          index=pd.Index(["mlp", "gru20", "gru60", "drdv"], name="policy"))
     notes = tables.gru_init_notes(tables.Table("position", "", "m", 1, frame), spec, tmp_path)
     assert len(notes) == 1 and notes[0].startswith("Meta-RL 60:") and "'per_gate'" in notes[0]
+
+
+def test_seed_spread_says_which_seeds_reach_each_paper_cell(tmp_path):
+    """Per cell: seed 0, min / median / max over seeds, and all / some / systematic against the
+    paper's value; `gnc-meta report` lists the systematic cells."""
+    from gnc_meta import tables
+
+    spec = next(s for s in experiments.REGISTRY.values() if s.paper is not None
+                and any(parse_policy(p).learned for p in s.paper.position_m))
+    policy = next(p for p in spec.paper.position_m if parse_policy(p).learned)
+    ref_r, ref_v = spec.paper.position_m[policy], spec.paper.velocity[policy]
+    scale = tables.VELOCITY_SCALE[spec.paper.velocity_unit]
+    # |r_f| mean: every seed at the paper's value; max: only seed 1 below; |v_f|: every seed above
+    by_seed = {0: (ref_r.mean, ref_r.max * 2, ref_v.mean / scale * 2), 1: (ref_r.mean / 2, ref_r.max / 2, ref_v.mean / scale * 3),
+               2: (ref_r.mean, ref_r.max * 3, ref_v.mean / scale * 4)}
+    for seed, (r_mean, r_max, v_mean) in by_seed.items():
+        row = layout.seed_dir(tmp_path, spec.name, policy, seed)
+        row.mkdir(parents=True)
+        stats = lambda mean, top: {"mean": mean, "sigma": 0.0, "max": top, "min": 0.0}  # noqa: E731
+        summary = {"episodes": 10, **{key: stats(1.0, 1.0) for key in tables.SUMMARY_STATS},
+                   "position_m": stats(r_mean, r_max), "velocity_mps": stats(v_mean, v_mean * 10)}
+        (row / layout.SUMMARY_FILE).write_text(json.dumps(summary))
+    spread = tables.seed_spread(spec, tmp_path).set_index("cell")
+    assert spread.loc["|r_f| mean", "reached"] == "all"
+    assert spread.loc["|r_f| max", "reached"] == "some"
+    assert spread.loc["|r_f| max", "seed0"] == pytest.approx(ref_r.max * 2)
+    assert spread.loc["|r_f| max", "median"] == pytest.approx(ref_r.max * 2)
+    assert spread.loc["|r_f| max", ["min", "max"]].tolist() == pytest.approx([ref_r.max / 2, ref_r.max * 3])
+    assert spread.loc["|v_f| mean", "reached"] == "systematic"
+    systematic = tables.systematic_cells(tables.seed_spread(spec, tmp_path))
+    assert any("|v_f| mean" in line and "seeds 0,1,2" in line for line in systematic)
+    assert not any("|r_f|" in line for line in systematic)

@@ -11,6 +11,11 @@ Two file formats, told apart by their suffix:
 * `.pt2`: a `torch.export` program (`torch.export.save`) mapping float32 observations
   (N, obs_dim) to actions (N, 3), as examples/cleanrl_ppo.py writes; stateless.
 
+Both are code, not data: an SB3 zip holds cloudpickled Python objects and a torch.export
+archive may hold pickles, and loading either runs what they hold. `load_external` therefore
+refuses a file unless the caller says it trusts it (`gnc-meta evaluate --trust-policy-file`).
+gnc-meta's own files (policy.pt, checkpoint.pt) are read as tensors only and are safe to open.
+
 Both see exactly what the Gymnasium environment gives them: the spec's observation vector
 as float32, unnormalised (an agent trained under VecNormalize needs its statistics folded
 into the network first). The row is `ext-<file stem>` (catalog.EXTERNAL_PREFIX), so its
@@ -137,7 +142,7 @@ def _load_exported(path: Path, spec: LanderSpec) -> torch.nn.Module:
     logged: list[logging.LogRecord] = []
     capture = logging.Handler()
     capture.emit = logged.append
-    export_log = logging.getLogger("torch.export")
+    export_log = logging.getLogger("torch")  # torch.export and the archive readers under torch._*
     handlers, propagate = export_log.handlers, export_log.propagate
     export_log.handlers, export_log.propagate = [capture], False
     try:
@@ -159,13 +164,26 @@ def _load_exported(path: Path, spec: LanderSpec) -> torch.nn.Module:
     return module
 
 
-def load_external(path: Path, spec: LanderSpec) -> Controller:
-    """The controller of the agent in `path` (a .zip or .pt2 file) for a simulator `spec`."""
+TRUST_OPTION = "--trust-policy-file"
+
+
+def check_trusted(path: Path, trusted: bool) -> None:
+    """Refuse to open an outside agent's file unless the user said it is trusted: loading it runs code."""
     if not path.is_file():
         raise BadPolicyFile(f"no policy file at {path}")
     fmt = FORMATS.get(path.suffix.lower())
     if fmt is None:
         raise BadPolicyFile(f"{path}: use a Stable-Baselines3 model (.zip) or a torch.export program (.pt2)")
+    if not trusted:
+        raise BadPolicyFile(f"{path} is a {fmt} file, and loading one runs the Python code it holds; "
+                            f"if you trust where it came from, pass {TRUST_OPTION}")
+
+
+def load_external(path: Path, spec: LanderSpec, trusted: bool = False) -> Controller:
+    """The controller of the agent in `path` (a .zip or .pt2 file) for a simulator `spec`;
+    `trusted`: the user accepts that loading it runs the code it holds."""
+    check_trusted(path, trusted)
+    fmt = FORMATS[path.suffix.lower()]
     if fmt == "torch.export":
         module = _load_exported(path, spec)
         return ExportedController(module, source_record(path, fmt, "torch.export.ExportedProgram"))

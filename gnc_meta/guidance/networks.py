@@ -176,9 +176,23 @@ def save_policy(path: Path, policy: PolicyNet, scaler: ObsScaler, policy_id: Pol
     io.atomic_write(path, lambda p: torch.save(payload, p))
 
 
-def load_policy(path: Path, device: torch.device | str | None = None) -> LearnedPolicy:
+def load_tensors(path: Path):
+    """torch.load of a gnc-meta file (policy.pt, checkpoint.pt): tensors and plain containers
+    only (weights_only), so that a file crafted to run code when unpickled is refused, whatever
+    directory it sits in. ValueError, in one line, for anything else."""
+    import pickle
+
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise ValueError("it holds Python objects other than tensors, which gnc-meta never writes "
+                         "(refused unopened: unpickling them could run code)") from None
+
+
+def load_policy(path: Path, device: torch.device | str | None = None) -> LearnedPolicy:
+    """Read a policy.pt (tensors only, `load_tensors`)."""
+    try:
+        payload = load_tensors(path)
         if not isinstance(payload, dict) or payload.get("format") != "gnc-meta-policy-1":
             raise ValueError("not a gnc-meta policy file")
         pid = PolicyId(payload["kind"], payload["steps"])

@@ -31,7 +31,7 @@ from gnc_meta.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.contract import PolicyContract, observation_record
-from gnc_meta.guidance.networks import save_policy
+from gnc_meta.guidance.networks import load_tensors, save_policy
 from gnc_meta.layout import CHECKPOINT_FILE, CURVE_FILE, POLICY_FILE, TRAIN_MANIFEST_FILE
 from gnc_meta.learning import LEGACY_TRAIN, compiled
 from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory
@@ -82,8 +82,10 @@ def started_budget(results_dir: Path, spec: ExperimentSpec, policy: PolicyId, se
 
 
 def load_checkpoint(path: Path) -> dict:
+    """Read a checkpoint.pt: tensors and plain containers only (`load_tensors`), so that no
+    file in a results directory can run code when a command opens it."""
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = load_tensors(path)
         if not isinstance(state, dict) or state.get("format") != "gnc-meta-checkpoint-1":
             raise ValueError("not a gnc-meta checkpoint")
         return state
