@@ -24,10 +24,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gnc_meta import experiments, io
+from gnc_meta import experiments
+from gnc_meta.common import io
+from gnc_meta.common.errors import UserError
 from gnc_meta.controllers import load_controller
 from gnc_meta.envs import LanderEnv
-from gnc_meta.errors import UserError
 from gnc_meta.evaluation import run_episodes
 from gnc_meta.guidance.catalog import parse_policy
 

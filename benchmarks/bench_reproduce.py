@@ -21,7 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from gnc_meta import cluster, io, plan
+from gnc_meta.common import io
+from gnc_meta.pipeline import cluster, plan
 
 
 def steps(experiment: str, seeds: list[int], episodes: int, test_episodes: int, results_dir: Path):

@@ -52,12 +52,13 @@ from pathlib import Path
 
 import torch
 
-from gnc_meta import experiments, io, layout
+from gnc_meta import experiments
+from gnc_meta.common import io, layout
+from gnc_meta.common.layout import CURVE_FILE
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.guidance.networks import policy_sizes, value_sizes
 from gnc_meta.learning import compiled
 from gnc_meta.learning.ppo import PPO, collect, lander_factory
-from gnc_meta.layout import CURVE_FILE
 from gnc_meta.learning.train import concurrent_update, config_for, load_checkpoint
 from gnc_meta.sim.lander import LanderSim
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gnc_meta import layout
-from gnc_meta.errors import UserError
+from gnc_meta.common import layout
+from gnc_meta.common.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance import contract
 from gnc_meta.guidance.catalog import PolicyId, policy_names

@@ -24,15 +24,20 @@ import numpy as np
 import pandas as pd
 import torch
 
-from gnc_meta import io
-from gnc_meta.errors import UserError
+from gnc_meta.common import io
+from gnc_meta.common.errors import UserError
+from gnc_meta.common.layout import (
+    EPISODES_FILE,
+    MANIFEST_FILE,
+    SUMMARY_FILE,
+    TOUCHDOWN_HEIGHT,
+)
 from gnc_meta.guidance.base import Controller
-from gnc_meta.layout import EPISODES_FILE, MANIFEST_FILE, SUMMARY_FILE, TOUCHDOWN_HEIGHT
 from gnc_meta.sim import state as sim_state
+from gnc_meta.sim.casters import height_above_surface
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim
 from gnc_meta.sim.reward import TERM_NAMES
 from gnc_meta.sim.spec import LanderSpec
-from gnc_meta.sim.surfaces import height_above_surface
 
 # Memory of one test episode, measured (peak RSS over 20,000 to 200,000 episodes): about
 # 2.2 kB of state and results, plus the stored path of the path-angle glideslope.

@@ -18,7 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-from gnc_meta import evaluation, io, layout
+from gnc_meta import evaluation
+from gnc_meta.common import io, layout
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.drdv import DrdvController
 from gnc_meta.guidance.drdv_config import DrdvConfig

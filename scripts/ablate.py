@@ -18,8 +18,10 @@ from pathlib import Path
 
 import torch
 
-from gnc_meta import experiments, layout, stages
+from gnc_meta import experiments
+from gnc_meta.common import layout
 from gnc_meta.guidance.catalog import parse_policy
+from gnc_meta.pipeline import stages
 
 
 def parse_value(text: str):

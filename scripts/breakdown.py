@@ -18,10 +18,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from gnc_meta import layout, tables
-from gnc_meta.layout import EPISODES_FILE
+from gnc_meta.common import layout
+from gnc_meta.common.layout import EPISODES_FILE
 from gnc_meta.guidance.catalog import parse_policy
-
+from gnc_meta.reporting import tables
 
 NEEDED = ("r_f_norm_m", "v_f_norm_mps", "success")  # the columns every bin reports
 

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from gnc_meta import experiments
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 
 
 def fail(message: str) -> None:
@@ -80,9 +80,10 @@ def main() -> None:
     try:
         import torch
 
-        from gnc_meta import evaluation, plan
+        from gnc_meta import evaluation
         from gnc_meta.controllers import load_controller
         from gnc_meta.guidance.catalog import parse_policy
+        from gnc_meta.pipeline import plan
 
         torch.set_num_threads(1)
         exp = experiments.get(args.experiment)

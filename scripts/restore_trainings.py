@@ -19,10 +19,11 @@ import json
 import subprocess
 from pathlib import Path
 
-from gnc_meta import experiments, io, layout
+from gnc_meta import experiments
+from gnc_meta.common import io, layout
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.learning.train import CHECKPOINT_FILE, run_identity, same_run
-from gnc_meta.plan import Step, parse_seeds, train_config, training_state
+from gnc_meta.pipeline.plan import Step, parse_seeds, train_config, training_state
 
 TRAINING_FILES = (layout.TRAIN_MANIFEST_FILE, CHECKPOINT_FILE, layout.POLICY_FILE, layout.CURVE_FILE)
 

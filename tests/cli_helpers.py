@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typer.testing import CliRunner
 
-from gnc_meta.cli import app
+from gnc_meta.cli.main import app
 
 runner = CliRunner()
 

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 import torch
 
-from gnc_meta import io
+from gnc_meta.common import io
+from gnc_meta.common.layout import tuning_path
 from gnc_meta.evaluation import run_episodes, summarize
 from gnc_meta.experiments import ASTEROID, EXP5, REGISTRY
 from gnc_meta.guidance.drdv import DrdvController
-from gnc_meta.layout import tuning_path
-from gnc_meta.tuning import tune, tuned_config, with_gravity
 from gnc_meta.sim import physics
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.spec import SphericalInitialConditions
+from gnc_meta.tuning import tune, tuned_config, with_gravity
 
 D = torch.float64
 TARGET = torch.tensor([0.0, 0.0, 250.0], dtype=D)

@@ -15,11 +15,10 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from cli_helpers import assert_ok, assert_user_error, invoke, runner  # noqa: F401
 
 import gnc_meta
 from gnc_meta import experiments
-from cli_helpers import assert_ok, assert_user_error, invoke, runner  # noqa: F401
-
 
 
 @pytest.fixture(scope="module")
@@ -47,10 +46,10 @@ def test_table_list_and_help_run_without_torch(tmp_path):
             dst = tmp_path / src.relative_to(committed)
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(src, dst)
-    code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli\n"
+    code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli.main\n"
             f"names = {list(experiments.REGISTRY)!r}\n"
             "for args in (['list'], ['--help'], ['table', *names, '--results-dir', sys.argv[1]]):\n"
-            "    r = CliRunner().invoke(gnc_meta.cli.app, args)\n"
+            "    r = CliRunner().invoke(gnc_meta.cli.main.app, args)\n"
             "    assert r.exit_code == 0, (args, r.output)\n"
             "    assert args[0] != 'table' or r.output.count('paper max') >= 2 * len(names), r.output\n"
             "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n")
@@ -68,9 +67,9 @@ def test_evaluate_and_run_refuse_bad_input_before_importing_torch(tmp_path):
              ["evaluate", name, "--threads", "100000"], ["run", name, "--threads", "100000"],
              ["evaluate", name, "-p", "gru60", "--results-dir", str(tmp_path)],
              ["run", name, "--steps", "0"], ["run", name, "--episodes", "0"], ["run", name, "--policy", "xyz"]]
-    code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli\n"
+    code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli.main\n"
             f"for args in {cases!r}:\n"
-            "    r = CliRunner().invoke(gnc_meta.cli.app, args)\n"
+            "    r = CliRunner().invoke(gnc_meta.cli.main.app, args)\n"
             "    assert r.exit_code == 2 and 'error:' in r.output, (args, r.output)\n"
             "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -89,7 +89,7 @@ def test_falls_back_to_eager_with_one_warning(failure, monkeypatch):
 
 
 def test_cli_import_leaves_dynamo_unloaded_and_ray_casts_are_marked_once():
-    code = "import sys, gnc_meta.cli; print('torch._dynamo' in sys.modules)"
+    code = "import sys, gnc_meta.cli.main; print('torch._dynamo' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"  # dynamo costs 1 to 2 s of every command's start
 

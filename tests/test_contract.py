@@ -8,14 +8,14 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from cli_helpers import assert_user_error, invoke
+
 from gnc_meta import experiments
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
+from gnc_meta.controllers import load_controller, policy_path
 from gnc_meta.guidance import contract as policy_contract
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.guidance.contract import PolicyContract, observation_record
-from gnc_meta.controllers import load_controller, policy_path
 from gnc_meta.guidance.networks import ObsScaler, PolicyNet, save_policy
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures
@@ -100,7 +100,7 @@ def test_an_observation_of_the_same_size_but_another_kind_is_refused():
 
 
 def test_checkpoints_from_before_the_observation_spec_still_match():
-    from gnc_meta import io
+    from gnc_meta.common import io
     from gnc_meta.learning.ppo import TrainConfig
     from gnc_meta.learning.train import same_run
 

@@ -9,10 +9,20 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from gnc_meta import evaluation, experiments, tables
-from gnc_meta.cli import app
-from gnc_meta.experiments import ASTEROID, EXP1, EXP2, EXP4, EXP5, MARS, MARS_GRAVITY, REGISTRY
+from gnc_meta import evaluation, experiments
+from gnc_meta.cli.main import app
+from gnc_meta.experiments import (
+    ASTEROID,
+    EXP1,
+    EXP2,
+    EXP4,
+    EXP5,
+    MARS,
+    MARS_GRAVITY,
+    REGISTRY,
+)
 from gnc_meta.guidance.drdv import DrdvController
+from gnc_meta.reporting import tables
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.sensors import StateFeatures
 

@@ -23,12 +23,13 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-
 from cli_helpers import assert_ok, assert_user_error, invoke
-from gnc_meta import evaluation, experiments, io, layout
-from gnc_meta.cli import run_app
-from gnc_meta.experiments.variants import SIM_OPTIONS
+
+from gnc_meta import evaluation, experiments
+from gnc_meta.cli.rows import run_app
+from gnc_meta.common import io, layout
 from gnc_meta.envs import register_envs
+from gnc_meta.experiments.variants import SIM_OPTIONS
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.networks import ObsScaler, PolicyNet, save_policy
 from gnc_meta.learning import train as train_mod

@@ -14,7 +14,15 @@ from gnc_meta import experiments
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.guidance.networks import ObsScaler, PolicyNet, load_policy
 from gnc_meta.learning import ppo
-from gnc_meta.learning.ppo import PPO, ClipServo, TrainConfig, chunk, chunk_start, collect, discounted_returns
+from gnc_meta.learning.ppo import (
+    PPO,
+    ClipServo,
+    TrainConfig,
+    chunk,
+    chunk_start,
+    collect,
+    discounted_returns,
+)
 from gnc_meta.learning.train import CheckpointError, config_for, train
 from gnc_meta.sim.lander import LANDED, RUNNING, StepOutput, TerminalStats
 
@@ -270,7 +278,7 @@ def test_finished_checkpoint_is_reused_and_corrupt_one_is_reported(tmp_path):
     with pytest.raises(CheckpointError, match="cannot read checkpoint"):
         train(spec, pid, cfg, seed=0, results_dir=tmp_path)
     (tmp_path / "mars" / "mlp" / "policy.pt").write_bytes(b"garbage")
-    from gnc_meta.errors import UserError
+    from gnc_meta.common.errors import UserError
 
     with pytest.raises(UserError, match="cannot load policy"):
         load_policy(tmp_path / "mars" / "mlp" / "policy.pt")

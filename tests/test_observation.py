@@ -14,12 +14,20 @@ import torch
 from gnc_meta import experiments
 from gnc_meta.evaluation import run_episodes
 from gnc_meta.guidance.drdv import DrdvController
+from gnc_meta.sim.casters import make_surface
 from gnc_meta.sim.lander import LanderSim
 from gnc_meta.sim.observation import make_observer
 from gnc_meta.sim.reward import TERM_NAMES, Outcome
-from gnc_meta.sim.sensors import LIDAR_FIVE, NADIR, RADAR_FOUR, AltimeterSpec, BeamPattern, PointingLaw
+from gnc_meta.sim.sensors import (
+    LIDAR_FIVE,
+    NADIR,
+    RADAR_FOUR,
+    AltimeterSpec,
+    BeamPattern,
+    PointingLaw,
+)
 from gnc_meta.sim.shaping import target_velocity
-from gnc_meta.sim.surfaces import FlatPlane, make_surface
+from gnc_meta.sim.surfaces import FlatPlane
 
 F64 = torch.float64
 

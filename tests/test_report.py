@@ -8,9 +8,10 @@ import subprocess
 import xml.etree.ElementTree as ET
 
 import pytest
-
 from cli_helpers import assert_ok, assert_user_error, invoke
-from gnc_meta import experiments, layout
+
+from gnc_meta import experiments
+from gnc_meta.common import layout
 from gnc_meta.guidance.catalog import parse_policy
 
 # An experiment whose paper table has a DR/DV row, so that ours can be marked against it.
@@ -79,7 +80,7 @@ def test_tables_name_the_gru_rows_trained_with_the_stacked_init(tmp_path):
     GRUs trained stacked (recorded, or before the field existed) do not."""
     import pandas as pd
 
-    from gnc_meta import tables
+    from gnc_meta.reporting import tables
 
     spec = next(iter(experiments.REGISTRY.values()))
     trains = {"mlp": {"recurrent": False}, "gru20": {"recurrent": True},  # no gru_init: stacked
@@ -97,7 +98,7 @@ def test_tables_name_the_gru_rows_trained_with_the_stacked_init(tmp_path):
 def test_seed_spread_says_which_seeds_reach_each_paper_cell(tmp_path):
     """Per cell: seed 0, min / median / max over seeds, and all / some / systematic against the
     paper's value; `gnc-meta report` lists the systematic cells."""
-    from gnc_meta import tables
+    from gnc_meta.reporting import tables
 
     spec = next(s for s in experiments.REGISTRY.values() if s.paper is not None
                 and any(parse_policy(p).learned for p in s.paper.position_m))

@@ -18,9 +18,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from gnc_meta import cluster, experiments, io, layout, plan
-from gnc_meta.cli import app
-from gnc_meta.errors import UserError
+from gnc_meta import experiments
+from gnc_meta.cli.main import app
+from gnc_meta.common import io, layout
+from gnc_meta.common.errors import UserError
+from gnc_meta.pipeline import cluster, plan
 
 # The smallest experiment with a DR/DV row and learned rows, and the cheapest learned row.
 SMALL = min((s for s in experiments.REGISTRY.values() if s.drdv is not None and len(s.policies) > 1
@@ -92,8 +94,8 @@ def test_plan_sees_what_is_done_and_what_changed(tmp_path):
 
 
 def test_an_interrupted_training_is_planned_as_resume_and_resumes(tmp_path):
-    from gnc_meta import stages
     from gnc_meta.guidance.catalog import parse_policy
+    from gnc_meta.pipeline import stages
 
     def stop(row):
         raise KeyboardInterrupt  # as a Ctrl-C after the first update: a checkpoint at update 1
@@ -163,7 +165,7 @@ def test_committed_results_are_up_to_date():
     exception is named: GRU rows still trained with the per-gate weight init, before the
     authors' stacked draw became the default, which reproduce retrains; their only difference
     must be that init."""
-    from gnc_meta import tables
+    from gnc_meta.reporting import tables
 
     legacy = "trained with another configuration (gru_init: per_gate -> stacked)"
     results = Path(__file__).resolve().parent.parent / "results"
@@ -216,7 +218,7 @@ ray = pytest.importorskip("ray", reason="gnc-meta reproduce's Ray tests need pip
 
 
 def test_unreachable_address_is_one_line_and_exit_2(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "gnc_meta.cli", "reproduce", SMALL.name, "--episodes", "30",
+    result = subprocess.run([sys.executable, "-m", "gnc_meta", "reproduce", SMALL.name, "--episodes", "30",
                              "--address", "127.0.0.1:9", "--results-dir", str(tmp_path)],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 2, result.stdout + result.stderr
@@ -248,9 +250,9 @@ def test_killed_worker_is_retried_and_resumes_exactly(tmp_path):
     """Kill the Ray worker mid-training: Ray reruns the task, which resumes the checkpoint;
     the result equals an uninterrupted training of the same row."""
     killed_dir, reference_dir = tmp_path / "killed", tmp_path / "reference"
-    step = plan.Step("train", SMALL.name, CHEAP, 0, KILL_EPISODES)
+    step = plan.Step("train", SMALL.name, CHEAP, 0, train_episodes=KILL_EPISODES)
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    driver = subprocess.Popen([sys.executable, "-m", "gnc_meta.cli", "reproduce", SMALL.name, "-p", CHEAP, "--workers", "1",
+    driver = subprocess.Popen([sys.executable, "-m", "gnc_meta", "reproduce", SMALL.name, "-p", CHEAP, "--workers", "1",
                                "--episodes", str(KILL_EPISODES), "--eval-episodes", str(TEST_EPISODES),
                                "--results-dir", str(killed_dir)],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
@@ -288,8 +290,8 @@ def test_killed_worker_is_retried_and_resumes_exactly(tmp_path):
 def test_a_failed_step_skips_its_dependents_and_the_rest_go_on(tmp_path):
     """An evaluation with no policy to load fails; the table that needs it is skipped, the
     other evaluation runs."""
-    broken = plan.Step("evaluate", SMALL.name, CHEAP, 0, TEST_EPISODES)  # never trained
-    fine = plan.Step("evaluate", SMALL.name, "drdv", 0, TEST_EPISODES)
+    broken = plan.Step("evaluate", SMALL.name, CHEAP, 0, test_episodes=TEST_EPISODES)  # never trained
+    fine = plan.Step("evaluate", SMALL.name, "drdv", 0, test_episodes=TEST_EPISODES)
     table = plan.Step("table", SMALL.name, needs=(broken.id, fine.id))
     planned = [plan.Planned(s, "run", "test", 1.0) for s in (broken, fine, table)]
     events = []

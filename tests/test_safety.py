@@ -8,9 +8,10 @@ import os
 
 import pytest
 import torch
-
 from cli_helpers import assert_user_error, invoke
-from gnc_meta import experiments, layout
+
+from gnc_meta import experiments
+from gnc_meta.common import layout
 
 SPEC = next(iter(experiments.REGISTRY.values()))
 

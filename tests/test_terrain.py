@@ -9,11 +9,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from cli_helpers import assert_ok, assert_user_error, invoke
-from gnc_meta import terrain as tr
+
 from gnc_meta.experiments import exp3
-from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, read_terrain, terrain_bytes
+from gnc_meta.sim.terrain import (
+    TerrainError,
+    TerrainMap,
+    file_sha256,
+    read_terrain,
+    terrain_bytes,
+)
+from gnc_meta.world import dtm as tr
 
 DATA = Path(__file__).parent / "data" / "dtm"
 MARS = DATA / "mars_dtm.npy"

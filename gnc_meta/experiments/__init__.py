@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from gnc_meta.errors import UserError
-from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat
+from gnc_meta.common.errors import UserError
 from gnc_meta.experiments.asteroid import ASTEROID, EXP5
+from gnc_meta.experiments.base import ExperimentSpec, PaperTables, Stat
 from gnc_meta.experiments.exp3 import EXPERIMENTS as EXP3_EXPERIMENTS
 from gnc_meta.experiments.exp6 import EXP6, EXP6_RADAR
 from gnc_meta.experiments.mars import EXP1, EXP2, EXP4, MARS, MARS_GRAVITY

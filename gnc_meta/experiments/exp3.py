@@ -5,7 +5,7 @@ target-pointing variation, and the variants beyond the paper's tables.
 The policy observes only the four beams' slant ranges and Doppler closing speeds
 (8 values); the ranges come from the paper's fast plane-stack model over the DTM
 (gnc_meta.sim.heightfield), errors included. The DTM is the project's default
-terrain (gnc_meta.terrain.DefaultTerrain; the paper's HiRISE map is not available):
+terrain (gnc_meta.world.dtm.DefaultTerrain; the paper's HiRISE map is not available):
 DTM frame target (4000, 4000, 400) m, 50 m above a 350 m hill top.
 """
 
@@ -14,9 +14,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 from gnc_meta.experiments.base import ExperimentSpec, paper_tables
-from gnc_meta.sim.surfaces import HeightField
 from gnc_meta.sim.sensors import RADAR_FOUR, AltimeterSpec, PointingLaw
 from gnc_meta.sim.spec import GlideslopeConstraint, InitialConditions, LanderSpec, box
+from gnc_meta.sim.surfaces import HeightField
 
 # The committed default terrain (data/dtm/README.md); gnc-meta dtm default writes it again.
 TERRAIN_PATH = "data/dtm/exp3-default.npz"

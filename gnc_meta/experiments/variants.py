@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 from gnc_meta.experiments.base import ExperimentSpec
 from gnc_meta.sim.spec import LanderSpec, box
 

@@ -6,8 +6,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 
+KINDS = ("drdv", "mlp", "gru", "external")  # the policy kinds, in the tables' order
 UNROLL_STEPS = (1, 20, 60, 120, 200)  # the unroll lengths the paper reports
 # External agents' rows: the prefix keeps them apart from (never over) the paper's rows.
 EXTERNAL_PREFIX = "ext-"
@@ -20,7 +21,7 @@ class UnknownPolicy(UserError, ValueError):
 
 @dataclass(frozen=True)
 class PolicyId:
-    kind: str  # "drdv" | "mlp" | "gru" | "external"
+    kind: str  # one of KINDS
     steps: int | None = None  # GRU unroll length T
     tag: str | None = None  # an external agent's name
 
@@ -82,6 +83,9 @@ def policy_names(names) -> list[str]:
 
 
 def sort_key(name: str) -> tuple[int, int, str]:
-    """Table order: DR/DV, RL, meta-RL by unroll length, then external agents by name."""
+    """Table order: the order of KINDS (DR/DV, RL, meta-RL by unroll length, external agents by name)."""
     pid = parse_policy(name)
-    return ({"drdv": 0, "mlp": 1, "gru": 2, "external": 3}[pid.kind], pid.steps or 0, pid.tag or "")
+    if pid.kind not in KINDS:  # a kind added to PolicyId but not here
+        raise ValueError(f"policy kind {pid.kind!r} has no place in the tables' order; add it to "
+                         f"gnc_meta.guidance.catalog.KINDS (now {', '.join(KINDS)})")
+    return KINDS.index(pid.kind), pid.steps or 0, pid.tag or ""

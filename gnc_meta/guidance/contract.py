@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 from gnc_meta.sim.spec import LanderSpec
 
 
@@ -23,7 +23,7 @@ class PolicyMismatch(UserError, ValueError):
 
 def observation_record(sim: LanderSpec) -> dict[str, Any]:
     """The observation spec as JSON, with its type (two sensor specs may share field names)."""
-    from gnc_meta import io
+    from gnc_meta.common import io
 
     return {"type": type(sim.observation).__name__, **io.to_jsonable(sim.observation)}
 

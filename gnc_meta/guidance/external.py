@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId, external_policy
 from gnc_meta.sim.lander import LanderSim, Observation

@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 from gnc_meta.guidance import GRU_INIT, GRU_INITS
 from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId
@@ -167,7 +167,7 @@ def save_policy(path: Path, policy: PolicyNet, scaler: ObsScaler, policy_id: Pol
                 obs_dim: int, act_dim: int, extra: dict | None = None,
                 contract: PolicyContract | None = None) -> None:
     """Write policy.pt: weights, scaler and the contract (gnc_meta.guidance.contract)."""
-    from gnc_meta import io
+    from gnc_meta.common import io
 
     payload = {"format": "gnc-meta-policy-1", "kind": policy_id.kind, "steps": policy_id.steps,
                "obs_dim": obs_dim, "act_dim": act_dim, "policy": policy.state_dict(),

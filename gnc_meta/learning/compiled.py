@@ -48,14 +48,14 @@ def _compiler_found() -> bool:
 
 
 def _keep_ray_casts_eager() -> None:
-    """Run the surfaces' ray casts eagerly inside the compiled step: their data-dependent
-    shapes and the numba / Embree calls would cut them into many small graphs, slower than
-    running them as they are. Marked here rather than by a decorator on the methods, because
-    torch.compiler.disable imports dynamo, 1 to 2 s of every command's start."""
-    from gnc_meta.sim.heightfield import HeightFieldSurface
-    from gnc_meta.sim.mesh import MeshCaster
+    """Run the ray casts of the surfaces that ask for it (`eager_under_compile`) eagerly inside
+    the compiled step: their data-dependent shapes and the numba / Embree calls would cut them
+    into many small graphs, slower than running them as they are. Applied here rather than by
+    a decorator on the methods, because torch.compiler.disable imports dynamo, 1 to 2 s of
+    every command's start. The surfaces are made (with the simulator) before the step is."""
+    from gnc_meta.sim.casters import eager_surface_classes
 
-    for cls in (HeightFieldSurface, MeshCaster):
+    for cls in eager_surface_classes():
         if not getattr(cls.ray_cast, "_gnc_meta_eager", False):
             cls.ray_cast = torch.compiler.disable(cls.ray_cast)
             cls.ray_cast._gnc_meta_eager = True

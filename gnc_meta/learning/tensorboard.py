@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 from gnc_meta.learning.train import CURVE_COLUMNS
 
 ROLLOUT_KEYS = set(CURVE_COLUMNS[2:]) | {"success_rate", "return_mean"}

@@ -26,13 +26,18 @@ from typing import Callable, Iterator
 import pandas as pd
 import torch
 
-from gnc_meta import io, layout
-from gnc_meta.errors import UserError
+from gnc_meta.common import io, layout
+from gnc_meta.common.errors import UserError
+from gnc_meta.common.layout import (
+    CHECKPOINT_FILE,
+    CURVE_FILE,
+    POLICY_FILE,
+    TRAIN_MANIFEST_FILE,
+)
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.contract import PolicyContract, observation_record
 from gnc_meta.guidance.networks import load_tensors, save_policy
-from gnc_meta.layout import CHECKPOINT_FILE, CURVE_FILE, POLICY_FILE, TRAIN_MANIFEST_FILE
 from gnc_meta.learning import LEGACY_TRAIN, compiled
 from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory
 from gnc_meta.sim.lander import LanderSim

@@ -40,6 +40,8 @@ BISECTION_STEPS = 40
 class HeightFieldSurface:
     """The Surface of a `HeightField` spec: ray_cast(origins (N, 3), directions (N, K, 3))."""
 
+    eager_under_compile = True  # numba kernels and data-dependent shapes: one graph break, not many
+
     def __init__(self, spec: HeightField, terrain: TerrainMap | None = None):
         self.spec = spec
         self.terrain = terrain if terrain is not None else read_terrain(spec.path, spec.sha256)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 from gnc_meta.sim.surfaces import UNIT_SCALES, MeshSurface
 
 RADIUS_TOLERANCE = 0.25  # a model's mean radius must be within 25 % of the stated one
@@ -140,6 +140,8 @@ def default_backend() -> str:
 
 class MeshCaster:
     """Batched exact ray casts against a triangle mesh (a `Surface`)."""
+
+    eager_under_compile = True  # Embree calls and data-dependent shapes: one graph break, not many
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, backend: str | None = None):
         self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)  # (V, 3) [m]

@@ -13,11 +13,11 @@ from typing import Callable
 
 import torch
 
+from gnc_meta.sim.casters import make_surface
 from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures, altimeter_readings
 from gnc_meta.sim.shaping import target_velocity
 from gnc_meta.sim.spec import LanderSpec
 from gnc_meta.sim.state import EpisodeParams, LanderState, NavEstimate
-from gnc_meta.sim.surfaces import make_surface
 
 Observer = Callable[[LanderState, EpisodeParams, NavEstimate], torch.Tensor]
 

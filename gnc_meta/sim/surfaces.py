@@ -6,20 +6,24 @@ A `Surface` is anything with
 
 in the simulator's target-centred frame; `ranges` is inf where `hit` is False.
 Surface specs are frozen data (a terrain's or mesh's path and sha256, never its
-arrays), turned into a Surface by `make_surface`. `FlatPlane` is both: the trivial
-surface, used by the tests. A height field (exp3, DTM) or a mesh (exp6, Bennu) is
-one more spec class and one entry in `SURFACES`.
+arrays), turned into a Surface by `gnc_meta.sim.casters.make_surface`. `FlatPlane` is
+both: the trivial surface, used by the tests. A height field (exp3, DTM) or a mesh (exp6,
+Bennu) is one more spec class here and one entry in `casters.SURFACES`.
 
 The specs import nothing heavy (no torch): the experiment registry is built from them, and
 `gnc-meta table` or `list` should not pay for torch. Their Surfaces live in
 gnc_meta.sim.heightfield and gnc_meta.sim.mesh, imported when one is made.
+
+A Surface whose ray cast should run eagerly inside a torch.compile'd rollout step (data-
+dependent shapes, numba or Embree calls) says so with a class attribute
+`eager_under_compile = True`; gnc_meta.learning.compiled honours it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
     import torch
@@ -82,36 +86,3 @@ class MeshSurface:
     def resolved_path(self) -> Path:
         path = Path(self.path)
         return path if path.is_absolute() else PROJECT_ROOT / path
-
-
-def _height_field(spec: HeightField) -> Surface:
-    from gnc_meta.sim.heightfield import surface_for
-
-    return surface_for(spec)
-
-
-def _mesh(spec: MeshSurface) -> Surface:
-    from gnc_meta.sim.mesh import mesh_caster
-
-    return mesh_caster(spec)
-
-
-SURFACES: dict[type, Callable[[object], Surface]] = {FlatPlane: lambda spec: spec}
-SURFACES[MeshSurface] = _mesh  # exp6: a shape model (gnc_meta.sim.mesh)
-SURFACES[HeightField] = _height_field  # exp3: a DTM height field (gnc_meta.sim.heightfield)
-
-
-def make_surface(spec) -> Surface:
-    """The Surface a surface spec describes."""
-    try:
-        return SURFACES[type(spec)](spec)
-    except KeyError:
-        raise TypeError(f"no surface for {type(spec).__name__}; known: {[t.__name__ for t in SURFACES]}") from None
-
-
-def height_above_surface(observation, points: torch.Tensor) -> torch.Tensor | None:
-    """Heights [m] (N,) of points (N, 3) above the surface an observation spec casts on, where
-    that surface reports them (a shape model: `height_above`); None otherwise."""
-    spec = getattr(observation, "surface", None)
-    height_above = getattr(make_surface(spec), "height_above", None) if spec is not None else None
-    return None if height_above is None else height_above(points)

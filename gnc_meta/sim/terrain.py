@@ -11,7 +11,7 @@ same map gives the same bytes) holding
 
 Surfaces (gnc_meta.sim.heightfield) name a terrain by path and sha256 of the file's
 bytes; `read_terrain` refuses a missing, truncated, no-data or mismatched file with one
-line (a UserError). `gnc-meta dtm import` (gnc_meta.terrain) writes these files.
+line (a UserError). `gnc-meta dtm import` (gnc_meta.world.dtm) writes these files.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]  # relative terrain paths start here (data/dtm/)
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # fixed member timestamps: same map, same bytes

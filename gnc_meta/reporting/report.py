@@ -16,9 +16,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from gnc_meta import io, layout, tables
+from gnc_meta.common import io, layout
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import parse_policy
+from gnc_meta.reporting import tables
 
 FIGURES = (layout.CURVE_PLOT_FILE, layout.TRAJECTORY_PLOT_FILE)
 STYLE = """body { font-family: sans-serif; max-width: 70em; margin: 2em auto; color: #222; }

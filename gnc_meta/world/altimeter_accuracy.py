@@ -24,7 +24,7 @@ from pathlib import Path
 import pandas as pd
 import torch
 
-from gnc_meta import io, layout
+from gnc_meta.common import io, layout
 from gnc_meta.sim.heightfield import HeightFieldSurface
 from gnc_meta.sim.surfaces import HeightField
 

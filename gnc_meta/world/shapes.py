@@ -13,10 +13,17 @@ from pathlib import Path
 
 import numpy as np
 
-from gnc_meta import io
-from gnc_meta.errors import UserError
-from gnc_meta.sim.mesh import FILE_TYPES, RADIUS_TOLERANCE, load_shape, mean_radius, pole_height, sha256_of
-from gnc_meta.sim.surfaces import make_surface
+from gnc_meta.common import io
+from gnc_meta.common.errors import UserError
+from gnc_meta.sim.casters import make_surface
+from gnc_meta.sim.mesh import (
+    FILE_TYPES,
+    RADIUS_TOLERANCE,
+    load_shape,
+    mean_radius,
+    pole_height,
+    sha256_of,
+)
 
 MAX_RESAMPLED_FACETS = 5_000_000  # subdividing a whole asteroid to tiny facets would not fit in memory
 

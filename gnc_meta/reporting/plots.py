@@ -11,7 +11,7 @@ matplotlib.use("Agg")  # files only; no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from gnc_meta import io  # noqa: E402
+from gnc_meta.common import io  # noqa: E402
 
 
 def learning_curves(curve: pd.DataFrame, title: str) -> plt.Figure:

@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from gnc_meta import evaluation, io, layout
+from gnc_meta import evaluation
+from gnc_meta.common import io, layout
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.base import Controller
 from gnc_meta.guidance.catalog import PolicyId
@@ -19,7 +20,7 @@ from gnc_meta.guidance.catalog import PolicyId
 def check_before_work(spec: ExperimentSpec, test_episodes: int) -> None:
     """Refuse, before a command makes any directory or starts any work, a test batch that cannot
     fit in memory and a missing, corrupt or changed terrain or shape model."""
-    from gnc_meta.shapes import check_surfaces
+    from gnc_meta.world.shapes import check_surfaces
 
     evaluation.check_memory(spec.sim, test_episodes)
     check_surfaces(spec)
@@ -31,7 +32,7 @@ def train_row(spec: ExperimentSpec, policy: PolicyId, seed: int, results_dir: Pa
     """Train one seed of a learned row (`overrides`: TrainConfig fields, for ablations); the
     policy, checkpoint, learning curve and train_manifest.json go to its seed directory."""
     from gnc_meta.learning.train import config_for, train  # torch-heavy
-    from gnc_meta.shapes import check_surfaces
+    from gnc_meta.world.shapes import check_surfaces
 
     check_surfaces(spec)  # a bad shape model is refused before a results directory is made
     cfg = config_for(policy, episodes, spec, **overrides)
@@ -75,7 +76,7 @@ def tune_drdv(spec: ExperimentSpec, episodes: int, low: float, high: float, resu
 def write_tables(spec: ExperimentSpec, results_dir: Path) -> list[Path]:
     """Write table.csv and table.tex from the rows' saved summaries, with table_manifest.json
     naming the summary (by sha256) that each row came from, as one set."""
-    from gnc_meta import tables
+    from gnc_meta.reporting import tables
 
     built = tables.build(spec, results_dir)
     files = {layout.TABLE_CSV_FILE: tables.to_csv_text(built).encode(),
@@ -95,7 +96,7 @@ def write_tables(spec: ExperimentSpec, results_dir: Path) -> list[Path]:
 def write_seed_spread(spec: ExperimentSpec, results_dir: Path) -> Path | None:
     """Write table_seeds.csv (each paper cell over the training seeds, tables.seed_spread)
     when some learned row is evaluated; None when none is."""
-    from gnc_meta import tables
+    from gnc_meta.reporting import tables
 
     spread = tables.seed_spread(spec, results_dir)
     return None if spread.empty else tables.write_seed_spread(spec, spread, results_dir)

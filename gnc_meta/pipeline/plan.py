@@ -1,6 +1,6 @@
 """The plan of `gnc-meta reproduce`: every step the chosen experiments' tables need (tune
 DR/DV, train, evaluate, write the tables), which of them are already done, and what the
-rest should cost. Pure bookkeeping over the results directory; `gnc_meta.cluster` runs it.
+rest should cost. Pure bookkeeping over the results directory; `gnc_meta.pipeline.cluster` runs it.
 
 A step is done when what it wrote was made from the inputs it would use now:
 - train: a finished checkpoint whose identity (experiment, policy, seed, training and
@@ -27,8 +27,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from gnc_meta import experiments, io, layout
-from gnc_meta.errors import UserError
+from gnc_meta import experiments
+from gnc_meta.common import io, layout
+from gnc_meta.common.errors import UserError
 from gnc_meta.guidance.catalog import PolicyId, parse_policy
 
 TEST_EPISODES = 10_000  # the paper's test set per row
@@ -48,7 +49,8 @@ class Step:
     experiment: str  # a registered name or a variant NAME@key=value
     policy: str = ""  # "" for tune and table
     seed: int = 0  # the training seed (the row's directory); tests always use TEST_SEED
-    episodes: int = 0  # training budget (0: the experiment's) or test episodes
+    train_episodes: int = 0  # train: the budget in episodes (0: the experiment's)
+    test_episodes: int = 0  # evaluate and verify: the number of test episodes
     needs: tuple[str, ...] = ()  # ids of the steps that must finish first
 
     @property
@@ -100,6 +102,18 @@ def parse_seeds(text: str) -> list[int]:
     return sorted(seeds)
 
 
+def row_seeds(names: list[str], seeds: list[int] | Callable[[PolicyId], list[int]]) -> list[tuple[PolicyId, int]]:
+    """The (row, training seed) pairs that `evaluate`, `run` and `reproduce` work on, in order:
+    each row in `names` with every training seed in `seeds` (or `seeds(row)`, e.g. the seeds
+    found on disk) if it is learned, once with seed 0 if it is not (DR/DV is not trained)."""
+    pairs = []
+    for name in names:
+        pid = parse_policy(name)
+        for seed in (seeds(pid) if callable(seeds) else seeds) if pid.learned else [0]:
+            pairs.append((pid, seed))
+    return pairs
+
+
 def steps_for(names: list[str], seeds: list[int], train_episodes: int = 0,
               test_episodes: int = TEST_EPISODES, policies: list[str] | None = None,
               verify: bool = False) -> list[Step]:
@@ -116,20 +130,19 @@ def steps_for(names: list[str], seeds: list[int], train_episodes: int = 0,
         if spec.drdv is not None and spec.sim.asteroid is not None and "drdv" in rows:
             tune = Step("tune", spec.name)
             steps.append(tune)
-        for policy in rows:
-            pid = parse_policy(policy)
-            for seed in seeds if pid.learned else [0]:
-                if pid.learned:
-                    train = Step("train", spec.name, policy, seed, train_episodes)
-                    steps.append(train)
-                    needs = (train.id,)
-                else:
-                    needs = (tune.id,) if tune else ()
-                evaluate = Step("evaluate", spec.name, policy, seed, test_episodes, needs)
-                steps.append(evaluate)
-                evaluations.append(evaluate.id)
-                if verify:
-                    steps.append(Step("verify", spec.name, policy, seed, test_episodes, (evaluate.id,)))
+        for pid, seed in row_seeds(rows, seeds):
+            if pid.learned:
+                train = Step("train", spec.name, pid.name, seed, train_episodes=train_episodes)
+                steps.append(train)
+                needs = (train.id,)
+            else:
+                needs = (tune.id,) if tune else ()
+            evaluate = Step("evaluate", spec.name, pid.name, seed, test_episodes=test_episodes, needs=needs)
+            steps.append(evaluate)
+            evaluations.append(evaluate.id)
+            if verify:
+                steps.append(Step("verify", spec.name, pid.name, seed, test_episodes=test_episodes,
+                                  needs=(evaluate.id,)))
         steps.append(Step("table", spec.name, needs=tuple(evaluations)))
     return steps
 
@@ -172,7 +185,7 @@ def train_config(step: Step):
     from gnc_meta.learning.train import config_for
 
     spec, pid = _spec_and_policy(step)
-    return config_for(pid, step.episodes or None, spec)
+    return config_for(pid, step.train_episodes or None, spec)
 
 
 def damaged_file(directory: Path, manifest_name: str) -> str:
@@ -203,8 +216,14 @@ def unloadable_policy(directory: Path) -> str:
 
 def training_state(step: Step, results_dir: Path) -> tuple[str, str, dict | None]:
     """("done" | "resume" | "redo" | "run", reason, checkpoint) for a training step."""
-    from gnc_meta.learning.train import (CHECKPOINT_FILE, CheckpointError, load_checkpoint, run_differences,
-                                         run_identity, same_run)
+    from gnc_meta.learning.train import (
+        CHECKPOINT_FILE,
+        CheckpointError,
+        load_checkpoint,
+        run_differences,
+        run_identity,
+        same_run,
+    )
 
     spec, pid = _spec_and_policy(step)
     path = layout.seed_dir(results_dir, spec.name, pid.name, step.seed) / CHECKPOINT_FILE
@@ -241,7 +260,7 @@ def _check_evaluate(step: Step, results_dir: Path) -> tuple[str, str]:
     if damaged:
         return "redo", damaged
     saved = json.loads((row / layout.MANIFEST_FILE).read_text())
-    if saved.get("episodes") != step.episodes or saved.get("seed") != TEST_SEED:
+    if saved.get("episodes") != step.test_episodes or saved.get("seed") != TEST_SEED:
         return "redo", f"tested on {saved.get('episodes')} episodes, seed {saved.get('seed')}"
     if upgrade_spec_json(saved.get("sim", {})) != upgrade_spec_json(io.to_jsonable(spec.sim)):
         return "redo", "tested on another simulator configuration"
@@ -269,7 +288,7 @@ def _check_tune(step: Step, results_dir: Path) -> tuple[str, str]:
 
 
 def _check_table(step: Step, results_dir: Path) -> tuple[str, str]:
-    from gnc_meta import tables
+    from gnc_meta.reporting import tables
 
     path = layout.table_path(results_dir, step.experiment, layout.TABLE_MANIFEST_FILE)
     if not path.exists():
@@ -328,14 +347,14 @@ def _estimate(step: Step, state: str, results_dir: Path, costs: dict[tuple[str, 
             manifest = layout.seed_dir(results_dir, step.experiment, step.policy, seed) / layout.MANIFEST_FILE
             try:
                 saved = json.loads(manifest.read_text())
-                return float(saved["timing"]["wall_s"]) * step.episodes / float(saved["episodes"])
+                return float(saved["timing"]["wall_s"]) * step.test_episodes / float(saved["episodes"])
             except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
                 continue
-        return DEFAULT_EVALUATE_S * step.episodes / TEST_EPISODES
+        return DEFAULT_EVALUATE_S * step.test_episodes / TEST_EPISODES
     own = costs.get((step.experiment, step.policy))
     same_policy = [c for (_, policy), c in costs.items() if policy == step.policy]
     per_episode = own or (statistics.median(same_policy) if same_policy else DEFAULT_TRAIN_S_PER_EPISODE)
-    episodes = step.episodes or experiments.get_variant(step.experiment).train_episodes
+    episodes = step.train_episodes or experiments.get_variant(step.experiment).train_episodes
     if state == "resume":  # only the updates after the checkpoint are left
         _, _, saved = training_state(step, results_dir)
         episodes *= max(0.0, 1.0 - saved["update"] / train_config(step).updates)

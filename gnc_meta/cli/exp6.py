@@ -8,10 +8,11 @@ from typing import Optional
 
 import typer
 
-from gnc_meta.cli import app, console, user_errors
+from gnc_meta.cli.common import console, user_errors
 
+commands = typer.Typer()
 shape_app = typer.Typer(help="Shape models for experiment 6 (LIDAR over an asteroid mesh).", no_args_is_help=True)
-app.add_typer(shape_app, name="shape")
+commands.add_typer(shape_app, name="shape")
 
 
 @shape_app.command("import")
@@ -32,7 +33,7 @@ def shape_import(
     """Check a shape model (readable, watertight, units, a surface at the pole), convert it to
     metres, optionally resample it, and write NAME.obj with NAME.json (source, units, sha256).
     Prints the MeshSurface an experiment spec names to fly over it."""
-    from gnc_meta.shapes import import_shape
+    from gnc_meta.world.shapes import import_shape
 
     imported = import_shape(path, out_dir, name, units.strip().lower(), radius_m, max_edge_m, force)
     r = imported.record

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import gnc_meta
-from gnc_meta.errors import UserError
+from gnc_meta.common.errors import UserError
 
 if TYPE_CHECKING:
     import pandas as pd

@@ -11,11 +11,12 @@ import typer
 from rich.table import Table as RichTable
 
 from gnc_meta import experiments
-from gnc_meta.cli import RESULTS_DIR, app, check_seed, console, positive, user_errors
-from gnc_meta.errors import UserError
+from gnc_meta.cli.common import RESULTS_DIR, check_seed, console, positive, user_errors
+from gnc_meta.common.errors import UserError
 
+commands = typer.Typer()
 dtm_app = typer.Typer(help="Terrain maps (DTMs) for experiment 3's radar altimeters.", no_args_is_help=True)
-app.add_typer(dtm_app, name="dtm")
+commands.add_typer(dtm_app, name="dtm")
 
 
 def _pair(text: Optional[str], name: str, count: int, kind=float):
@@ -56,7 +57,7 @@ def dtm_import(
 ):
     """Import a real DTM: no-data filled from neighbours, cropped, resampled, doubled by
     reflection, written as the project's terrain file; prints its sha256."""
-    from gnc_meta.terrain import ImportOptions, import_dtm
+    from gnc_meta.world.dtm import ImportOptions, import_dtm
 
     out = out or Path("data/dtm") / f"{file.stem}.npz"
     if out.exists() and not force:
@@ -79,13 +80,13 @@ def dtm_default(
     out: Path = typer.Option(Path("data/dtm/exp3-default.npz"), "--out", help="Where to write it."),
 ):
     """Write the default exp3 terrain (seeded, deterministic: the committed file's bytes)."""
-    from gnc_meta.terrain import write_default
+    from gnc_meta.world.dtm import write_default
 
     sha = write_default(out)
     console.print(f"wrote {out}\nsha256 {sha}", highlight=False)
 
 
-@app.command("altimeter-accuracy")
+@commands.command("altimeter-accuracy")
 @user_errors
 def altimeter_accuracy(
     experiment: str = typer.Option("exp3", "--experiment", help="Experiment whose terrain to use."),
@@ -101,9 +102,9 @@ def altimeter_accuracy(
     Writes RESULTS_DIR/altimeter-accuracy/table.csv, table.tex and manifest.json."""
     import time
 
-    from gnc_meta import altimeter_accuracy as acc
-    from gnc_meta.io import to_jsonable
+    from gnc_meta.common.io import to_jsonable
     from gnc_meta.sim.surfaces import HeightField
+    from gnc_meta.world import altimeter_accuracy as acc
 
     positive("--rays", rays)
     check_seed(seed)

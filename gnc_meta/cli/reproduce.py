@@ -1,5 +1,5 @@
 """gnc-meta reproduce: plan every step of the chosen experiments' tables and run what is
-not done on Ray, with a live view (gnc_meta.plan, gnc_meta.cluster)."""
+not done on Ray, with a live view (gnc_meta.pipeline.plan, gnc_meta.pipeline.cluster)."""
 
 from __future__ import annotations
 
@@ -13,14 +13,22 @@ from rich.markup import escape
 from rich.table import Table as RichTable
 
 from gnc_meta import experiments
-from gnc_meta.cli import RESULTS_DIR, app, console, err_console, positive, unique, user_errors
-from gnc_meta.errors import UserError
-from gnc_meta.plan import format_duration
+from gnc_meta.cli.common import (
+    RESULTS_DIR,
+    console,
+    err_console,
+    positive,
+    unique,
+    user_errors,
+)
+from gnc_meta.common.errors import UserError
+from gnc_meta.pipeline.plan import format_duration
 
+commands = typer.Typer()
 STATE_STYLE = {"done": "green", "run": "yellow", "resume": "cyan", "redo": "magenta"}  # plan.Planned.state
 
 
-@app.command()
+@commands.command()
 @user_errors
 def reproduce(
     experiment: Optional[List[str]] = typer.Argument(
@@ -48,7 +56,7 @@ def reproduce(
     skip what is already done with unchanged inputs, and run the rest on Ray (this machine by
     default, a cluster with --address). Killed and run again, it continues: finished steps are
     skipped and interrupted trainings resume from their checkpoints."""
-    from gnc_meta import cluster, plan
+    from gnc_meta.pipeline import cluster, plan
 
     names = unique(experiment) if experiment else [s.name for s in experiments.REGISTRY.values() if s.paper]
     for name in names:

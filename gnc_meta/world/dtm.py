@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gnc_meta import io
+from gnc_meta.common import io
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, terrain_bytes
 
 PDS_MISSING_BITS = 0xFF7FFFFB  # HiRISE DTM MISSING_CONSTANT (float32 bits, about -3.4e38)
@@ -95,7 +95,7 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     z += (params.hill_top_m - z[round(ty / post), round(tx / post)]) * np.exp(-d2 / (2 * 350.0 ** 2))
     z = np.clip(z, lo, hi)
     raw = np.round(reflect_join(z) / params.quantum_m).astype(np.uint16)
-    source = (f"gnc-meta default exp3 terrain (gnc_meta.terrain.DefaultTerrain, seed {params.seed}): valley and "
+    source = (f"gnc-meta default exp3 terrain (gnc_meta.world.dtm.DefaultTerrain, seed {params.seed}): valley and "
               f"hills, {lo:g} to {hi:g} m, hill top {params.hill_top_m:g} m under the target at "
               f"({tx:g}, {ty:g}) m, {post:g} m posts, reflected and joined along x")
     terrain = TerrainMap((raw * params.quantum_m).astype(np.float32), post, (0.0, 0.0), source)
@@ -104,7 +104,7 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
 
 def write_default(path: Path, params: DefaultTerrain = DEFAULT) -> str:
     """Write the default map to `path`; its sha256."""
-    from gnc_meta import io
+    from gnc_meta.common import io
 
     terrain, raw = generate_default(params)
     data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
@@ -292,7 +292,7 @@ class ImportOptions:
 
 def import_dtm(path: Path, out: Path, options: ImportOptions = ImportOptions()) -> tuple[TerrainMap, str]:
     """Read `path`, process it as `options` say, write the terrain file `out`; (map, sha256)."""
-    from gnc_meta import io
+    from gnc_meta.common import io
 
     raster = read_raster(path)
     z = raster.elevation

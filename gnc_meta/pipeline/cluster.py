@@ -1,4 +1,4 @@
-"""Run a plan (gnc_meta.plan) on Ray: one task per step, one CPU each, on this machine
+"""Run a plan (gnc_meta.pipeline.plan) on Ray: one task per step, one CPU each, on this machine
 (`ray.init()` with one worker per core) or on an existing cluster (`address`).
 
 Each task writes its own results directory through the stages' atomic writes. A task
@@ -18,9 +18,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from gnc_meta import experiments, io, layout, plan, stages, tables
-from gnc_meta.errors import UserError
+from gnc_meta import experiments
+from gnc_meta.common import io, layout
+from gnc_meta.common.errors import UserError
 from gnc_meta.guidance.catalog import parse_policy
+from gnc_meta.pipeline import plan, stages
+from gnc_meta.reporting import tables
 
 TASK_RETRIES = 3  # a worker that dies (killed, out of memory) is replaced and its task rerun
 # A re-evaluated summary this close to the committed one is the same result: with the same episodes,
@@ -44,24 +47,24 @@ def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], No
         def on_update(row):
             report({"done": row["update"], "total": cfg.updates})
 
-        result = stages.train_row(spec, parse_policy(step.policy), step.seed, results_dir, step.episodes or None,
+        result = stages.train_row(spec, parse_policy(step.policy), step.seed, results_dir, step.train_episodes or None,
                                   resume=state == "resume", restart=state == "redo", on_update=on_update)
         resumed = f"resumed from update {saved['update']}" if state == "resume" else ""
         return {"state": state, "note": resumed, "updates": result.updates, "wall_s": time.perf_counter() - start}
     if step.kind == "evaluate":
-        report({"total": step.episodes, "done": 0})
+        report({"total": step.test_episodes, "done": 0})
         done = [0]
 
         def on_step(k):
             done[0] += k
-            report({"done": done[0], "total": step.episodes})
+            report({"done": done[0], "total": step.test_episodes})
 
-        result = stages.evaluate_row(spec, parse_policy(step.policy), step.episodes, plan.TEST_SEED, results_dir,
+        result = stages.evaluate_row(spec, parse_policy(step.policy), step.test_episodes, plan.TEST_SEED, results_dir,
                                      train_seed=step.seed, on_step=on_step)
         return {"state": "run", "success_rate": result.summary["success_rate"],
                 "wall_s": time.perf_counter() - start}
     if step.kind == "verify":
-        report({"total": step.episodes, "done": 0})
+        report({"total": step.test_episodes, "done": 0})
         return {"state": "verified", "note": verify_evaluation(step, results_dir),
                 "wall_s": time.perf_counter() - start}
     if step.kind == "tune":
@@ -91,7 +94,7 @@ def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
             shutil.copy2(row / layout.POLICY_FILE, copy / layout.POLICY_FILE)
         elif layout.tuning_path(results_dir, spec.name).exists():
             shutil.copy2(layout.tuning_path(results_dir, spec.name), layout.tuning_path(scratch, spec.name))
-        stages.evaluate_row(spec, pid, step.episodes, plan.TEST_SEED, scratch, train_seed=step.seed)
+        stages.evaluate_row(spec, pid, step.test_episodes, plan.TEST_SEED, scratch, train_seed=step.seed)
         again = (copy / layout.SUMMARY_FILE).read_bytes()
     committed = (row / layout.SUMMARY_FILE).read_bytes()
     if again == committed:
@@ -227,7 +230,7 @@ def run(planned: list[plan.Planned], results_dir: Path, ray=None,
                         on_event(Event(sid, "queued", {}))
                         running[remote.remote(item.step.to_dict(), str(results_dir), board)] = sid
             if not running:
-                if todo and not progressed:  # cannot happen with a plan from gnc_meta.plan
+                if todo and not progressed:  # cannot happen with a plan from gnc_meta.pipeline.plan
                     raise RuntimeError(f"steps wait on steps not in the plan: {sorted(todo)}")
                 continue
             ready, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from gnc_meta import io, layout
-from gnc_meta.errors import UserError
+from gnc_meta.common import io, layout
+from gnc_meta.common.errors import UserError
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import parse_policy, policy_names, sort_key
 

@@ -1,0 +1,1 @@
+"""The gnc-meta command line: main.py builds the app from the command modules."""

@@ -1,0 +1,1 @@
+"""What results look like: the paper's tables beside ours (tables), the HTML/Markdown report, plots."""
