@@ -1,5 +1,5 @@
 """python -m gnc_meta: the gnc-meta command."""
 
-from gnc_meta.cli.main import app
+from gnc_meta.cli import run
 
-app(prog_name="gnc-meta")
+run()

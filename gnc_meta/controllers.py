@@ -37,6 +37,15 @@ def available_policies(spec: ExperimentSpec, results_dir: Path) -> list[str]:
     return policy_names(names + layout.rows_with(results_dir, spec.name, layout.POLICY_FILE))
 
 
+def train_option(policy: PolicyId) -> str:
+    """The `gnc-meta train` option that names a learned row: --policy mlp, --steps T."""
+    return f"--steps {policy.steps}" if policy.kind == "gru" else f"--policy {policy.kind}"
+
+
+def _seed_and_dir(seed: int, results_dir: Path) -> str:
+    return (f" --seed {seed}" if seed else "") + layout.dir_option(results_dir)
+
+
 def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, seed: int = 0) -> Controller:
     if policy.kind == "drdv":
         if spec.drdv is None:
@@ -52,11 +61,22 @@ def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, s
     if not path.exists():
         raise PolicyNotAvailable(
             f"no trained {policy.name} policy for {spec.name} at {path}; "
-            f"run: gnc-meta train {spec.name} --policy {policy.kind}"
-            + (f" --steps {policy.steps}" if policy.steps else "") + (f" --seed {seed}" if seed else "")
-            + layout.dir_option(results_dir))
-    from gnc_meta.guidance.networks import load_policy  # torch-heavy; only when needed
+            f"run: gnc-meta train {spec.name} {train_option(policy)}" + _seed_and_dir(seed, results_dir))
+    from gnc_meta.guidance.networks import load_policy, load_tensors  # torch-heavy; only when needed
 
+    checkpoint = path.parent / layout.CHECKPOINT_FILE
+    if checkpoint.exists():  # a training of the row under way, or killed before it finished
+        try:
+            state = load_tensors(checkpoint)
+            finished, update = bool(state["finished"]), state.get("update")
+        except (ValueError, KeyError, TypeError, OSError) as exc:
+            raise PolicyNotAvailable(f"cannot read {checkpoint} ({exc}); finish or redo the training: gnc-meta "
+                                     f"train {spec.name} {train_option(policy)} --restart" + _seed_and_dir(seed, results_dir)) from None
+        if not finished:
+            raise PolicyNotAvailable(
+                f"the training of {spec.name} {policy.name} is unfinished (checkpoint at update {update}), so "
+                f"{path.name} is not its result; finish it: gnc-meta train {spec.name} {train_option(policy)} "
+                f"--resume" + _seed_and_dir(seed, results_dir))
     controller = load_policy(path)
     contract.check(controller.contract, spec.name, spec.sim, policy.name, path)
     return controller

@@ -93,14 +93,21 @@ def test_cli_import_leaves_dynamo_unloaded_and_ray_casts_are_marked_once():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"  # dynamo costs 1 to 2 s of every command's start
 
-    from gnc_meta.sim.heightfield import HeightFieldSurface
-    from gnc_meta.sim.mesh import MeshCaster
+    from gnc_meta.sim.casters import make_surface
 
+    # One surface of each kind the registry casts on (a DTM, a shape model): each class says
+    # whether its ray cast stays eager, and the compiled step marks exactly those, once.
+    specs = {type(s.sim.observation.surface): s.sim.observation.surface for s in experiments.REGISTRY.values()
+             if getattr(s.sim.observation, "surface", None) is not None}
+    classes = {type(make_surface(spec)) for spec in specs.values()}
+    eager = [cls for cls in classes if getattr(cls, "eager_under_compile", False)]
+    assert len(eager) >= 2  # the height field (numba) and the mesh (Embree)
     compiled._keep_ray_casts_eager()
-    marked = [cls.ray_cast for cls in (HeightFieldSurface, MeshCaster)]
+    marked = [cls.ray_cast for cls in eager]
     compiled._keep_ray_casts_eager()
     assert all(getattr(fn, "_gnc_meta_eager", False) for fn in marked)
-    assert [cls.ray_cast for cls in (HeightFieldSurface, MeshCaster)] == marked  # not wrapped twice
+    assert [cls.ray_cast for cls in eager] == marked  # not wrapped twice
+    assert not any(getattr(cls.ray_cast, "_gnc_meta_eager", False) for cls in classes - set(eager))
 
 
 @needs_compiler

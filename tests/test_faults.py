@@ -186,6 +186,51 @@ def test_a_resume_runs_with_the_trainings_own_thread_count(tmp_path):
         torch.set_num_threads(before)
 
 
+class Killed(Exception):
+    """A kill -9 between two of a finishing training's writes."""
+
+
+@pytest.mark.parametrize("window", ["before policy.pt", "before train_manifest.json", "before the finished mark"])
+def test_a_kill_while_a_training_finishes_leaves_it_unfinished(tmp_path, monkeypatch, window, reference):
+    """The last writes of a training are the state, policy.pt, train_manifest.json and then the
+    checkpoint marked finished. Killed between any two, the row is unfinished: evaluate and a
+    plain train refuse it (one line), and --resume completes it as the uninterrupted run."""
+    from gnc_meta.controllers import PolicyNotAvailable, load_controller
+
+    real_policy, real_json, real_tensors = train_mod.save_policy, train_mod.io.write_json, train_mod.save_tensors
+    with monkeypatch.context() as patch:
+        if window == "before policy.pt":
+            patch.setattr(train_mod, "save_policy", lambda *a, **k: (_ for _ in ()).throw(Killed()))
+        elif window == "before train_manifest.json":
+            patch.setattr(train_mod.io, "write_json", lambda path, data: (_ for _ in ()).throw(Killed())
+                          if path.name == layout.TRAIN_MANIFEST_FILE else real_json(path, data))
+        else:
+            patch.setattr(train_mod, "save_tensors", lambda path, state: (_ for _ in ()).throw(Killed())
+                          if state.get("finished") else real_tensors(path, state))
+        with pytest.raises(Killed):
+            train_tiny(tmp_path)
+    saved = checkpoint(tmp_path)
+    assert saved["update"] == TINY.updates and not saved["finished"]
+    if (tmp_path / FAST.name / "mlp" / layout.POLICY_FILE).exists():  # the killed run wrote it
+        with pytest.raises(PolicyNotAvailable, match="unfinished.*--resume"):
+            load_controller(FAST, MLP, tmp_path)
+    with pytest.raises(train_mod.CheckpointError, match="unfinished"):
+        train_tiny(tmp_path)
+    assert not train_tiny(tmp_path, resume=True).skipped
+    assert_same_training(tmp_path, reference)
+    assert checkpoint(tmp_path)["finished"]
+    load_controller(FAST, MLP, tmp_path)  # now the row's result
+    assert (real_policy, real_json, real_tensors) == (train_mod.save_policy, train_mod.io.write_json,
+                                                      train_mod.save_tensors)
+
+
+def test_identical_trainings_write_identical_files(tmp_path, reference):
+    """policy.pt bytes (and so their recorded sha256) depend only on what they hold."""
+    train_tiny(tmp_path)
+    for name in (layout.POLICY_FILE,):
+        assert (tmp_path / FAST.name / "mlp" / name).read_bytes() == (reference / FAST.name / "mlp" / name).read_bytes()
+
+
 def test_a_short_training_killed_before_its_first_checkpoint(tmp_path):
     """Killed before its first checkpoint (a minute, or checkpoint_every updates): --resume
     says there is nothing to resume."""
@@ -577,7 +622,7 @@ def test_concurrent_writers_are_refused(tmp_path, evaluated):
     assert (out / layout.SUMMARY_FILE).read_bytes() == before
     # Released when its holder ends, even by kill -9: no stale lock.
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
-                               "from gnc_meta import io; l = io.dir_lock(Path(sys.argv[1])); l.__enter__(); "
+                               "from gnc_meta.common import io; l = io.dir_lock(Path(sys.argv[1])); l.__enter__(); "
                                "print('locked', flush=True); time.sleep(60)", str(out)],
                               stdout=subprocess.PIPE, text=True, cwd=REPO)
     assert holder.stdout.readline().strip() == "locked"
@@ -723,3 +768,23 @@ def test_csv_text_is_pandas_text():
     quoted = frame.assign(outcome=['a,b', 'say "x"', "c", "d", "e", "f", "g"])
     assert io.csv_text(quoted) == quoted.to_csv(index=False, float_format="%.6g")
     assert io.csv_text(frame.iloc[:0]) == frame.iloc[:0].to_csv(index=False, float_format="%.6g")
+
+
+def test_ctrl_c_says_what_was_saved(tmp_path, monkeypatch):
+    """Interrupted before its first checkpoint, a training says nothing was saved; after one,
+    it names the update and the --resume command."""
+    from gnc_meta.pipeline import stages
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(stages, "train_row", interrupted)
+    result = invoke("train", SPEC.name, "--policy", "mlp", "--results-dir", tmp_path)
+    assert result.exit_code == 130 and "nothing saved" in result.stderr and "Traceback" not in result.output
+    row = layout.seed_dir(tmp_path, SPEC.name, "mlp", 0)
+    row.mkdir(parents=True)
+    train_mod.save_tensors(row / layout.CHECKPOINT_FILE, {"format": "gnc-meta-checkpoint-1", "update": 7,
+                                                          "finished": False})
+    result = invoke("train", SPEC.name, "--policy", "mlp", "--results-dir", tmp_path)
+    assert result.exit_code == 130 and "checkpoint saved at update 7" in result.stderr
+    assert f"gnc-meta train {SPEC.name} --policy mlp --resume --results-dir {tmp_path}" in " ".join(result.stderr.split())

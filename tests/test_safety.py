@@ -66,3 +66,38 @@ def test_an_outside_agent_is_opened_only_when_trusted(tmp_path, name):
     message = assert_user_error(invoke("evaluate", SPEC.name, "--policy-file", path, "--trust-policy-file",
                                        "--results-dir", results))
     assert "--trust-policy-file" not in message
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    """A results directory with one evaluated DR/DV row of an experiment that has one."""
+    spec = next(s for s in experiments.REGISTRY.values() if s.drdv is not None and s.sim.asteroid is None)
+    results = tmp_path_factory.mktemp("results")
+    result = invoke("evaluate", spec.name, "-p", "drdv", "-n", 20, "--results-dir", results)
+    assert result.exit_code == 0, result.output
+    return spec, results
+
+
+def _damaged_copy(evaluated, tmp_path, change):
+    import shutil
+
+    spec, results = evaluated
+    shutil.copytree(results, tmp_path / "r")
+    change(tmp_path / "r" / spec.name)
+    return spec, tmp_path / "r"
+
+
+@pytest.mark.parametrize("change, needle", [
+    (lambda d: __import__("shutil").copytree(d / "drdv", d / "mlp"), "not the summary of"),  # a row copied over another
+    (lambda d: (d / "drdv" / "summary.json").write_text(
+        (d / "drdv" / "summary.json").read_text().replace('"episodes": 20', '"episodes": -5')), "impossible numbers"),
+    (lambda d: (d / "drdv" / "summary.json").write_text(
+        (d / "drdv" / "summary.json").read_text().replace('"mean": ', '"mean": 1', 1)), "sha256 differs"),
+    (lambda d: (d / "drdv" / "manifest.json").unlink(), "no manifest.json"),
+])
+def test_table_and_report_refuse_a_summary_they_cannot_vouch_for(evaluated, tmp_path, change, needle):
+    spec, results = _damaged_copy(evaluated, tmp_path, change)
+    for command in (["table", spec.name], ["table", spec.name, "--seeds"], ["report", spec.name]):
+        result = invoke(*command, "--results-dir", results)
+        assert_user_error(result, needle)
+        assert result.stdout == ""  # refused before anything was printed

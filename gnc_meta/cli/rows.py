@@ -9,6 +9,7 @@ from typing import List, Optional
 import typer
 
 from gnc_meta import experiments
+from gnc_meta.controllers import train_option
 from gnc_meta.cli.common import (
     EVAL_EPISODES,
     POLICY,
@@ -118,6 +119,19 @@ def evaluate(
         do_evaluate(spec, pid, episodes, seed, results_dir, controller, train_seed)
 
 
+def interrupted_message(spec, pid, seed: int, results_dir: Path) -> str:
+    """What an interrupted training left, truthfully: a checkpoint to resume, or nothing."""
+    from gnc_meta.common import layout
+    from gnc_meta.learning.train import started_update
+
+    update = started_update(results_dir, spec, pid, seed)
+    if update is None:
+        return "interrupted before the first checkpoint: nothing saved; run the same command again to start over"
+    command = f"gnc-meta train {spec.name} {train_option(pid)}" + (f" --seed {seed}" if seed else "")
+    return (f"interrupted: checkpoint saved at update {update}; continue with {command} --resume"
+            + layout.dir_option(results_dir))
+
+
 def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restart: bool,
              results_dir: Path, threads: int, tensorboard: Optional[Path] = None):
     import time
@@ -155,7 +169,7 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
         try:
             result = stages.train_row(spec, pid, seed, results_dir, episodes, resume, restart, on_update)
         except KeyboardInterrupt:
-            err_console.print("interrupted: checkpoint saved; continue with --resume")
+            err_console.print(interrupted_message(spec, pid, seed, results_dir), highlight=False, soft_wrap=True)
             raise typer.Exit(130) from None
         except UserError:  # refused before the first update: no empty bar above the error line
             if not bar.tasks[task].completed:

@@ -56,9 +56,15 @@ def table(
 ):
     """Print the paper's tables for an experiment (terminal |r| and |v|: mean, sigma, max) with
     our numbers beside the paper's."""
+    from gnc_meta.reporting import tables
+
     check_not_a_file(results_dir)
-    for name in unique(experiment):
-        spec = get_experiment(name)
+    specs = [get_experiment(name) for name in unique(experiment)]
+    for spec in specs:  # every file a table reads checked before anything is printed
+        tables.gru_init_notes(tables.build(spec, results_dir)[0], spec, results_dir)
+        if seeds:
+            tables.seed_spread(spec, results_dir)
+    for spec in specs:
         print_tables(spec, results_dir, latex, csv)
         if seeds:
             print_seed_spread(spec, results_dir, csv)

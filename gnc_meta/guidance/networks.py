@@ -173,7 +173,20 @@ def save_policy(path: Path, policy: PolicyNet, scaler: ObsScaler, policy_id: Pol
                "obs_dim": obs_dim, "act_dim": act_dim, "policy": policy.state_dict(),
                "scaler": scaler.state_dict(), "extra": extra or {},  # load_policy maps them to its device
                **(contract or PolicyContract(policy_id.name, None, None, None)).to_payload()}
-    io.atomic_write(path, lambda p: torch.save(payload, p))
+    save_tensors(path, payload)
+
+
+def save_tensors(path: Path, payload) -> None:
+    """torch.save, atomically, of a gnc-meta file (policy.pt, checkpoint.pt). Through an open
+    file, not a path: torch names the zip's inner folder after a path's stem (here a random
+    temporary), so identical payloads would get different bytes and sha256."""
+    from gnc_meta.common import io
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            torch.save(payload, f)
+
+    io.atomic_write(path, write)
 
 
 def load_tensors(path: Path):

@@ -37,7 +37,7 @@ from gnc_meta.common.layout import (
 from gnc_meta.experiments import ExperimentSpec
 from gnc_meta.guidance.catalog import PolicyId
 from gnc_meta.guidance.contract import PolicyContract, observation_record
-from gnc_meta.guidance.networks import load_tensors, save_policy
+from gnc_meta.guidance.networks import load_tensors, save_policy, save_tensors
 from gnc_meta.learning import LEGACY_TRAIN, compiled
 from gnc_meta.learning.ppo import PPO, TrainConfig, collect, lander_factory
 from gnc_meta.sim.lander import LanderSim
@@ -74,6 +74,15 @@ class TrainResult:
     wall_s: float
     skipped: bool  # a finished checkpoint of the same configuration already existed
     curve: pd.DataFrame
+
+
+def started_update(results_dir: Path, spec: ExperimentSpec, policy: PolicyId, seed: int) -> int | None:
+    """The update the checkpoint of this row and seed holds; None without a readable one."""
+    path = layout.seed_dir(results_dir, spec.name, policy.name, seed) / CHECKPOINT_FILE
+    try:
+        return int(load_checkpoint(path)["update"])
+    except (CheckpointError, KeyError, TypeError, ValueError):
+        return None
 
 
 def started_budget(results_dir: Path, spec: ExperimentSpec, policy: PolicyId, seed: int) -> int | None:
@@ -257,7 +266,7 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
                  "sim_gen": sim_gen.get_state(), "action_gen": action_gen.get_state(),
                  "update": update, "curve": curve, "wall_s": wall, "finished": finished,
                  "threads": torch.get_num_threads()}
-        io.atomic_write(ckpt_path, lambda p: torch.save(state, p))
+        save_tensors(ckpt_path, state)
         frame = pd.DataFrame(curve)
         io.atomic_write(out_dir / CURVE_FILE, lambda p: frame.to_csv(p, index=False, float_format="%.6g"))
         last_save = time.monotonic()
@@ -314,7 +323,10 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
             save_checkpoint(finished=False)
             raise KeyboardInterrupt
 
-    save_checkpoint(finished=True)
+    # The finished set: the last state, then policy.pt and train_manifest.json, and only then
+    # the checkpoint marked finished. A kill anywhere in between leaves an unfinished training
+    # at its last update, which --resume completes (nothing to retrain) and evaluate refuses.
+    save_checkpoint(finished=False)
     wall = wall_before + time.perf_counter() - t0
     save_policy(out_dir / POLICY_FILE, ppo.policy, ppo.scaler, policy, obs_dim, act_dim,
                 extra={"experiment": spec.name, "seed": seed, "updates": update},
@@ -329,4 +341,5 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
         {name: (out_dir / name).read_bytes() for name in (POLICY_FILE, CURVE_FILE)})
     manifest["code"] = code  # the code that trained (a resumed training: its last part's, as for "rollout")
     io.write_json(out_dir / TRAIN_MANIFEST_FILE, manifest)
+    save_checkpoint(finished=True)
     return TrainResult(out_dir, update, update * cfg.episodes_per_update, wall, False, frame)

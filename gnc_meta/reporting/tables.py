@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,13 +21,18 @@ HEIGHT_STATS = ("mean", "sigma", "min", "max")  # of the touchdown height above 
 SUMMARY_STATS = ("position_m", "velocity_mps")  # what the tables read: mean / sigma / max of each
 
 
-def load_summary(out_dir: Path) -> dict | None:
-    """The saved summary of an evaluation (gnc_meta.evaluation.save; None if there is none); a
-    corrupt or incomplete file is a BadResultFile naming it."""
+def load_summary(out_dir: Path, experiment: str | None = None, policy: str | None = None,
+                 seed: int = 0) -> dict | None:
+    """The saved summary of an evaluation (gnc_meta.evaluation.save; None if there is none).
+    A corrupt or incomplete file, numbers out of their range, or (given the row it is read
+    for) a summary that its manifest does not vouch for, as that row's, by sha256, is a
+    BadResultFile naming it: a table never prints a summary copied from another row or edited."""
     path = out_dir / layout.SUMMARY_FILE
     if not path.exists():
         return None
-    fix = "delete it and evaluate again (gnc-meta evaluate)"
+    row = f" -p {policy}" if policy else ""
+    fix = f"delete it and evaluate again (gnc-meta evaluate{' ' + experiment if experiment else ''}{row})"
+    data = path.read_bytes()
     summary = io.read_json(path, fix)
     number = (int, float)
     ok = isinstance(summary, dict) and isinstance(summary.get("episodes"), int) and all(
@@ -35,6 +41,26 @@ def load_summary(out_dir: Path) -> dict | None:
         for key in SUMMARY_STATS)
     if not ok:
         raise io.BadResultFile(f"{path} is not an evaluation summary (a number is missing); {fix}")
+    stats = [summary[key][s] for key in SUMMARY_STATS for s in ("mean", "sigma", "max")]
+    share = summary.get("success_rate", 0.0)
+    if summary["episodes"] <= 0 or not all(math.isfinite(v) and v >= 0 for v in stats) \
+            or not (isinstance(share, number) and 0.0 <= share <= 1.0):
+        raise io.BadResultFile(f"{path} holds impossible numbers (episodes {summary['episodes']}, a negative or "
+                               f"non-finite statistic, or a share outside 0 to 100 %); {fix}")
+    if experiment is None:
+        return summary
+    manifest_path = out_dir / layout.MANIFEST_FILE
+    if not manifest_path.exists():
+        raise io.BadResultFile(f"{path} has no {layout.MANIFEST_FILE} beside it to say what it is; {fix}")
+    manifest = io.read_json(manifest_path, fix)
+    said = (manifest.get("experiment"), manifest.get("policy"), manifest.get("train_seed", 0))
+    if said != (experiment, policy, seed):
+        raise io.BadResultFile(f"{path} is not the summary of {experiment} {policy} training seed {seed}: its manifest "
+                               f"says {said[0]} {said[1]} seed {said[2]}; {fix}")
+    recorded = (manifest.get("files") or {}).get(layout.SUMMARY_FILE)
+    if recorded is not None and recorded != io.sha256(data):  # manifests before 2026-12-14 recorded none
+        raise io.BadResultFile(f"{path} is not the file its manifest recorded (sha256 differs): edited or "
+                               f"copied; {fix}")
     return summary
 
 
@@ -71,7 +97,7 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
             ("velocity", "velocity_mps", VELOCITY_SCALE[unit], f"{spec.name}: Norm of Terminal Velocity ({unit})")):
         rows = []
         for name in names:
-            summary = load_summary(layout.row_dir(results_dir, spec.name, name))
+            summary = load_summary(layout.row_dir(results_dir, spec.name, name), spec.name, name)
             label = (paper.labels.get(name) if paper else None) or parse_policy(name).label
             row = {"policy": name, "label": label,
                    "episodes": summary["episodes"] if summary else None}
@@ -150,7 +176,7 @@ def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
         seeds = layout.seeds_with(results_dir, spec.name, name, layout.SUMMARY_FILE)
         if not pid.learned or not seeds:
             continue
-        summaries = [load_summary(layout.seed_dir(results_dir, spec.name, name, s)) for s in seeds]
+        summaries = [load_summary(layout.seed_dir(results_dir, spec.name, name, s), spec.name, name, s) for s in seeds]
         label = (spec.paper.labels.get(name) if spec.paper else None) or pid.label
         for quantity, key, symbol in SPREAD_CELLS:
             scale = 1.0 if quantity == "position" else VELOCITY_SCALE[unit]
