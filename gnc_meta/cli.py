@@ -262,6 +262,8 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
         console.print(rich_table)
     console.print(f"[dim]within the landing limits (bonus earned):[/] {tables.within_limits(built[0])}",
                   highlight=False)
+    console.print(f"[dim]landed (touchdown, within the limits or not):[/] {tables.landed_shares(built[0])}",
+                  highlight=False)
     heights = tables.touchdown_heights(built[0])
     if heights:
         console.print(f"[dim]touchdown height above the shape model (m), mean / σ / min / max:[/] {heights}",

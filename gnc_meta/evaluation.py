@@ -49,7 +49,7 @@ class NonFiniteAction(UserError, ArithmeticError):
 
 
 def bytes_per_episode(spec: LanderSpec) -> int:
-    if spec.reward.glideslope != "path":
+    if not spec.stores_path:
         return BASE_BYTES_PER_EPISODE
     steps = math.ceil(spec.termination.time_limit_s / spec.integration.nav_period_s) + 2  # as LanderSim.path
     return BASE_BYTES_PER_EPISODE + PATH_BYTES_PER_STEP * steps

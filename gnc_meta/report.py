@@ -93,7 +93,9 @@ def section(spec: ExperimentSpec, results_dir: Path, out_dir: Path) -> Section:
         m.append("")
     h.append(f'<p class="dim">Ours are marked where worse than the paper\'s. Within the landing limits: '
              f"{_e(tables.within_limits(built[0]))}</p>")
-    m += ["Bold: worse than the paper's. Within the landing limits: " + tables.within_limits(built[0]), ""]
+    h.append(f'<p class="dim">Landed (touchdown): {_e(tables.landed_shares(built[0]))}</p>')
+    m += ["Bold: worse than the paper's. Within the landing limits: " + tables.within_limits(built[0]), "",
+          "Landed (touchdown): " + tables.landed_shares(built[0]), ""]
     for note in tables.not_landed_notes(built[0]) + tables.gru_init_notes(built[0], spec, results_dir):
         h.append(f'<p class="dim">{_e(note)}</p>')
         m += [f"Note: {note}", ""]

@@ -77,6 +77,7 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
                    "episodes": summary["episodes"] if summary else None}
             outcomes = (summary or {}).get("outcomes", {})
             row["within_limits"] = (summary or {}).get("success_rate")
+            row["landed"] = outcomes["landed"] / summary["episodes"] if "landed" in outcomes else None
             row["timeouts"], row["diverged"] = outcomes.get("timeout"), outcomes.get("diverged")
             if spec.sim.glideslope_constraint is not None:  # exp3: episodes the constraint ended
                 row["glideslope_ended"] = outcomes.get("glideslope")
@@ -206,6 +207,13 @@ def within_limits(table: Table) -> str:
     return ", ".join(f"{row['label']} {fmt_percent(row['within_limits'])}" for _, row in evaluated.iterrows())
 
 
+def landed_shares(table: Table) -> str:
+    """'RL 99.1 %, ...': the share of test episodes that ended on the ground (touchdown), within
+    the landing limits or not."""
+    evaluated = table.frame[table.frame["episodes"].notna()]
+    return ", ".join(f"{row['label']} {fmt_percent(row['landed'])}" for _, row in evaluated.iterrows())
+
+
 def touchdown_heights(table: Table) -> str | None:
     """'RL 0.4 / 0.3 / -1.2 / 2.0, ...' (m): mean / sigma / min / max of the terminal height
     above the shape model, for the rows that report it (exp6); None if none does."""
@@ -217,22 +225,19 @@ def touchdown_heights(table: Table) -> str | None:
 
 
 def not_landed_notes(table: Table) -> list[str]:
-    """One line per policy whose test episodes did not all end on the ground. Their |r_f| and
-    |v_f| are the state when the episode stopped, so a hovering policy can look precise."""
+    """One line per policy whose test episodes did not all end on the ground: the share that
+    landed and how the others ended. Their |r_f| and |v_f| are the state when the episode
+    stopped, so a hovering policy can look precise."""
     notes = []
     for _, row in table.frame.iterrows():
-        timeouts, diverged = (0 if pd.isna(row[k]) else int(row[k]) for k in ("timeouts", "diverged"))
-        parts = []
-        if timeouts:
-            parts.append(f"{timeouts:,} ended at the time limit")
-        if diverged:
-            parts.append(f"{diverged:,} diverged")
-        ended = row.get("glideslope_ended")
-        if ended is not None and not pd.isna(ended) and int(ended):
-            parts.append(f"{int(ended):,} left the glideslope constraint's cone")
+        counts = {k: 0 if pd.isna(row.get(k)) else int(row[k]) for k in ("glideslope_ended", "timeouts", "diverged")}
+        parts = [f"{counts[key]:,} {words}" for key, words in (
+            ("glideslope_ended", "ended by the glideslope constraint"), ("timeouts", "at the time limit"),
+            ("diverged", "diverged")) if counts[key]]
         if parts:
-            notes.append(f"{row['label']}: {' and '.join(parts)} (of {int(row['episodes']):,} test episodes); "
-                         "their terminal state is where they stopped, not a touchdown.")
+            landed = "" if pd.isna(row["landed"]) else f"{fmt_percent(row['landed'])} landed; "
+            notes.append(f"{row['label']}: {landed}{', '.join(parts)} (of {int(row['episodes']):,} test "
+                         "episodes); their terminal state is where they stopped, not a touchdown.")
     return notes
 
 

@@ -165,12 +165,14 @@ def test_table_flags_episodes_that_did_not_land(evaluated, tmp_path):
     result = invoke("table", "exp1", "--latex", "--csv", "--results-dir", results)
     assert result.exit_code == 0, (result.output, result.exception)
     text = result_text(result)
-    assert "37 ended at the time limit and 13 diverged (of 200 test episodes)" in text
+    assert "DR/DV: 75.0 % landed; 37 at the time limit, 13 diverged (of 200 test episodes)" in text
     assert f"{100 * summary['success_rate']:.1f} %" in text  # the within-limits line
+    assert "landed (touchdown, within the limits or not): " in text and "DR/DV 75.0 %" in text
     tex = (results / "exp1" / "table.tex").read_text()
-    assert "\\footnotesize DR/DV: 37 ended at the time limit" in tex
+    assert "\\footnotesize DR/DV: 75.0 % landed; 37 at the time limit" in tex
     csv = pd.read_csv(results / "exp1" / "table.csv").set_index(["quantity", "policy"])
     assert csv.loc[("position", "drdv"), "timeouts"] == 37
+    assert csv.loc[("position", "drdv"), "landed"] == 0.75
     assert csv.loc[("position", "drdv"), "within_limits"] == pytest.approx(summary["success_rate"])
 
 

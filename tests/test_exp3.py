@@ -4,6 +4,8 @@ terrain where the commands read it (one line, exit 2, nothing written)."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 from dataclasses import replace
 
@@ -15,8 +17,9 @@ from cli_helpers import assert_ok, assert_user_error, invoke
 from gnc_meta import experiments
 from gnc_meta.experiments import exp3
 from gnc_meta.sim.lander import LanderSim
-from gnc_meta.sim.reward import Outcome
-from gnc_meta.sim.spec import GlideslopeConstraint
+from gnc_meta.sim.reward import Outcome, constraint_margin
+from gnc_meta.sim.sensors import AltimeterSpec
+from gnc_meta.sim.spec import CONE_READING, GlideslopeConstraint, upgrade_spec_json
 from gnc_meta.sim.terrain import file_sha256
 from test_terrain import small_terrain
 
@@ -30,7 +33,9 @@ def test_exp3_constants():
     assert spec.drdv is None  # the paper compares no DR/DV here
     assert sim.initial.velocity_mps.low == (-70.0, -30.0, -90.0) and sim.initial.velocity_mps.high == (-30.0, 30.0, -70.0)
     assert sim.initial.mass_kg.low == (1800.0,) and sim.initial.mass_kg.high == (2200.0,)  # +-10 %
-    assert sim.glideslope_constraint == GlideslopeConstraint(min_ratio=0.5, penalty=-50.0)
+    gc = sim.glideslope_constraint  # the authors' (REFERENCE, Exp3)
+    assert gc == GlideslopeConstraint() and gc.measure == "path" and gc.stream == "shaping"
+    assert (gc.min_ratio, gc.margin, gc.tau, gc.penalty, gc.ref_height_m) == (0.5, 0.1, 0.05, -50.0, 2.0)
     sensor = sim.observation
     assert sensor.dim == 8 and sensor.beams.off_boresight_deg == (22.5,) * 4
     assert sensor.beams.azimuth_deg == (0.0, 90.0, 180.0, 270.0)
@@ -61,22 +66,85 @@ def test_pointing_beams_bracket_the_target():
     assert bool((obs[:, :4] < 10_000).all())
 
 
-def test_glideslope_constraint_ends_the_episode_with_its_penalty():
-    sim = LanderSim(experiments.get("exp3").sim, 3, torch.Generator().manual_seed(1))
+def test_constraint_margin_values():
+    spec = experiments.get("exp3").sim
+    gs = torch.tensor([0.3, 0.5, 0.55, 0.6 - 1e-9, 0.6, 0.61, 100.0, math.inf], dtype=F64)
+    got = constraint_margin(spec, gs)
+    want = [-1.0, -1.0, -math.exp(-1.0), -math.exp(-2.0), 0.0, 0.0, 0.0, 0.0]  # -0.135 at the margin's edge
+    assert got.tolist() == pytest.approx(want, abs=1e-7)
+    assert constraint_margin(replace(spec, glideslope_constraint=CONE_READING), gs) == 0.0  # no dense term
+    assert constraint_margin(replace(spec, glideslope_constraint=None), gs) == 0.0
+
+
+def step_from(spec, r, v):
+    """One step of rows started at r, v (lists of 3): (output, r before, r after)."""
+    sim = LanderSim(spec, len(r), torch.Generator().manual_seed(1))
     st = sim.rows.state
-    st.r = torch.tensor([[1000.0, 0.0, 2000.0], [2000.0, 0.0, 990.0], [1000.0, 1000.0, 2000.0]], dtype=F64)
-    st.v = torch.tensor([[0.0, 0.0, -10.0], [0.0, 0.0, -10.0], [0.0, 0.0, -10.0]], dtype=F64)
-    out = sim.step(torch.tensor([[0.0, 0.0, 0.3]] * 3, dtype=F64))
+    st.r, st.v = torch.tensor(r, dtype=F64), torch.tensor(v, dtype=F64)
+    before = st.r.clone()
+    out = sim.step(torch.tensor([[0.0, 0.0, 0.3]] * len(r), dtype=F64))
+    return out, before, sim.rows.state.r
+
+
+def test_path_glideslope_constraint_penalises_and_ends_in_the_shaping_stream():
+    spec = experiments.get("exp3").sim
+    # Descending 4 m a step (the reference: the position before it, more than 2 m above), sideways
+    # 2, 7.4, 14 m: gs about 2, 0.55, 0.29; the last row descends 1 m only: no reference (gs 100).
+    out, before, after = step_from(spec, [[1000.0, 0.0, 2000.0]] * 4,
+                                   [[-10.0, 0.0, -20.0], [-37.0, 0.0, -20.0], [-70.0, 0.0, -20.0], [-70.0, 0.0, -5.0]])
+    drop = (before[:, 2] - after[:, 2]).abs()
+    gs = drop / (before[:, :2] - after[:, :2]).norm(dim=-1)
+    assert drop[3] < 2.0 and 1.9 < gs[0] < 2.1 and 0.5 < gs[1] < 0.6 and gs[2] < 0.5
+    dense = torch.where(gs < 0.6, -torch.exp(-(gs - 0.5).clamp_min(0) / 0.05), torch.zeros_like(gs))
+    dense[3] = 0.0
+    assert out.terms.constraint_margin.tolist() == pytest.approx(dense.tolist())
+    assert out.terms.constraint.tolist() == [0.0, 0.0, -50.0, 0.0]
+    assert out.outcome.tolist() == [int(Outcome.RUNNING), int(Outcome.RUNNING), int(Outcome.GLIDESLOPE),
+                                    int(Outcome.RUNNING)]
+    assert out.terminated.tolist() == [False, False, True, False]
+    # Both terms in the shaping stream, none in the bonus stream.
+    plain = out.terms.tracking + out.terms.effort + out.terms.bias
+    assert (out.reward_shaping - plain).tolist() == pytest.approx((dense + out.terms.constraint).tolist())
+    assert out.reward_terminal.tolist() == [0.0] * 4
+
+
+def test_path_glideslope_constraint_ends_a_touchdown():
+    # 3 m up, 20 m/s down and 70 m/s sideways: touches down in the step along a path below 0.5.
+    spec = experiments.get("exp3").sim
+    out, before, after = step_from(spec, [[10.0, 0.0, 3.0]], [[-70.0, 0.0, -20.0]])
+    assert float(after[0, 2]) < 0 and float((before[0, 2] - after[0, 2]) / (before[0, :2] - after[0, :2]).norm()) < 0.5
+    assert out.outcome.tolist() == [int(Outcome.GLIDESLOPE)] and out.terminated.tolist() == [True]
+    assert out.end.landed.tolist() == [False] and out.success.tolist() == [False]
+    assert out.reward_shaping[0] < -50.0 and out.reward_terminal.tolist() == [0.0]
+    # The cone reading does not check a touchdown: the same step lands.
+    cone = replace(spec, glideslope_constraint=CONE_READING)
+    out, _, _ = step_from(cone, [[10.0, 0.0, 3.0]], [[-70.0, 0.0, -20.0]])
+    assert out.outcome.tolist() == [int(Outcome.LANDED)] and out.terms.constraint.tolist() == [0.0]
+
+
+def test_cone_reading_ends_outside_the_cone_in_the_terminal_stream():
+    cone = replace(experiments.get("exp3").sim, glideslope_constraint=CONE_READING)
+    out, _, after = step_from(cone, [[1000.0, 0.0, 2000.0], [2000.0, 0.0, 990.0], [1000.0, 1000.0, 2000.0]],
+                              [[0.0, 0.0, -10.0]] * 3)
     # z / |r_xy| after the step: ~2.0 (inside), ~0.49 (outside the 0.5 cone), ~1.4 (inside)
-    assert out.terminated.tolist() == [False, True, False]
     assert out.outcome.tolist() == [int(Outcome.RUNNING), int(Outcome.GLIDESLOPE), int(Outcome.RUNNING)]
-    assert out.terms.constraint.tolist() == [0.0, -50.0, 0.0]
-    assert out.reward_terminal.tolist() == [0.0, -50.0, 0.0]
+    assert out.terms.constraint.tolist() == [0.0, -50.0, 0.0] and out.reward_terminal.tolist() == [0.0, -50.0, 0.0]
+    assert out.terms.constraint_margin == 0.0
     # Without the constraint (exp1 ...) the same state runs on.
-    plain = LanderSim(replace(experiments.get("exp3").sim, glideslope_constraint=None), 1,
-                      torch.Generator().manual_seed(1))
-    plain.rows.state.r = st.r[1:2].clone() * 0 + torch.tensor([[2000.0, 0.0, 1000.0]], dtype=F64)
-    assert not bool(plain.step(torch.tensor([[0.0, 0.0, 0.3]], dtype=F64)).done.any())
+    plain = replace(cone, glideslope_constraint=None)
+    assert not bool(step_from(plain, [[2000.0, 0.0, 990.0]], [[0.0, 0.0, -10.0]])[0].done.any())
+
+
+def test_old_manifests_read_as_the_cone_reading():
+    old = {"glideslope_constraint": {"min_ratio": 0.5, "penalty": -50.0}}
+    assert upgrade_spec_json(old)["glideslope_constraint"] == dataclasses.asdict(CONE_READING)
+    assert upgrade_spec_json({"glideslope_constraint": None})["glideslope_constraint"] is None
+
+
+def test_no_glideslope_constraint_where_the_beams_point_at_the_target():
+    pointing = [s for s in experiments.REGISTRY.values()
+                if isinstance(s.sim.observation, AltimeterSpec) and s.sim.observation.pointing.kind == "target"]
+    assert len(pointing) >= 3 and all(s.sim.glideslope_constraint is None for s in pointing)
 
 
 def test_tiny_training_then_evaluation(tmp_path):
@@ -87,9 +155,14 @@ def test_tiny_training_then_evaluation(tmp_path):
     assert len(episodes) == 200 and set(episodes["outcome"]) <= {"landed", "glideslope", "timeout", "diverged"}
     result = assert_ok(invoke("table", "exp3", "--csv", "--results-dir", tmp_path))
     assert "Experiment 3" in result.output and "131" in result.output  # the paper's RL mean beside ours
-    assert "left the glideslope constraint's cone" in result.output  # an untrained policy leaves it
-    import json
-
+    # The table says how the episodes ended: the share that landed, then the others by cause.
+    summary_path = tmp_path / "exp3" / "mlp" / "summary.json"
+    summary = json.loads(summary_path.read_text())
+    summary["outcomes"] = {"landed": 150, "timeout": 10, "diverged": 0, "glideslope": 40}
+    summary_path.write_text(json.dumps(summary))
+    text = " ".join(assert_ok(invoke("table", "exp3", "--results-dir", tmp_path)).output.split())  # unwrapped
+    assert "RL: 75.0 % landed; 40 ended by the glideslope constraint, 10 at the time limit (of 200" in text
+    assert "landed (touchdown, within the limits or not): RL 75.0 %" in text
     manifest = json.loads((tmp_path / "exp3" / "mlp" / "manifest.json").read_text())
     assert manifest["sim"]["observation"]["surface"]["sha256"] == exp3.TERRAIN_SHA256
 

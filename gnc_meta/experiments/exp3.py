@@ -33,12 +33,13 @@ EXP3_TERRAIN = HeightField(TERRAIN_PATH, TERRAIN_SHA256, target_m=(4000.0, 4000.
 EXP3_SENSOR = AltimeterSpec(beams=RADAR_FOUR, pointing=PointingLaw("velocity", (-0.25, 0.0, -1.0)),
                             surface=EXP3_TERRAIN, max_range_m=10_000.0)
 
-# REFERENCE, Exp3 (the authors' choices): vx in [-70, -30] m/s, the glideslope constraint
-# (ratio 0.5, -50, episode ends); mass +-10 % of 2000 kg is the paper's U(1800, 2200) already.
+# REFERENCE, Exp3 (the authors' choices): vx in [-70, -30] m/s, their glideslope constraint
+# (the path ratio, GlideslopeConstraint's defaults; the cone reading is spec.CONE_READING);
+# mass +-10 % of 2000 kg is the paper's U(1800, 2200) already.
 EXP3_SIM = LanderSpec(
     initial=InitialConditions(velocity_mps=box((-70, -30), (-30, 30), (-90, -70))),
     observation=EXP3_SENSOR,
-    glideslope_constraint=GlideslopeConstraint(min_ratio=0.5, penalty=-50.0),
+    glideslope_constraint=GlideslopeConstraint(),
 )
 
 EXP3 = ExperimentSpec(

@@ -68,7 +68,7 @@ class StepOutput:
 
     reward_shaping: torch.Tensor  # (N,) dense stream
     reward_terminal: torch.Tensor  # (N,) landing bonus stream
-    terminated: torch.Tensor  # (N,) bool: touchdown (z < 0)
+    terminated: torch.Tensor  # (N,) bool: touchdown (z < 0) or the glideslope constraint
     truncated: torch.Tensor  # (N,) bool: time limit or divergence
     outcome: torch.Tensor  # (N,) int64 Outcome values
     success: torch.Tensor  # (N,) bool: touchdown within the landing limits
@@ -118,7 +118,7 @@ class LanderSim:
         # Step-major (step, slot, xyz): one step's writes land in one contiguous plane, not
         # one row in each episode's own stretch of a buffer of hundreds of MB.
         self.path = (torch.zeros(self.max_steps + 1, num_episodes, 3, dtype=dtype, device=self.device)
-                     if spec.reward.glideslope == "path" else None)
+                     if spec.stores_path else None)
         self.path_count = torch.zeros(num_episodes, dtype=torch.long, device=self.device)
 
     # ----- episode start -------------------------------------------------
@@ -263,14 +263,27 @@ class LanderSim:
             elif bool(success.any()):
                 touched = success.clone()
                 success[touched] = self.glideslope_deg(touched) > rew.glideslope_min_deg
-        violated = glideslope_violated(spec, r, landed)  # exp3's constraint (None: off)
-        terms = reward_terms(spec, v, v_targ, thrust, success, violated)
+        gs = self._constraint_ratio(r)  # exp3's glideslope constraint (None: off)
+        violated = glideslope_violated(spec, gs, landed)
+        if violated is not None:
+            success = success & ~violated  # the constraint ended it: not a landing
+        terms = reward_terms(spec, v, v_targ, thrust, success, gs, violated)
 
         dist = r.norm(dim=-1)
         st.range_min = torch.minimum(st.range_min, dist)
         end = termination(spec, landed, dist, st.range_min, t, violated)
         return StepOutput(terms.shaping, terms.terminal, end.terminated, end.truncated, end.outcome, success,
                           thrust, terms, end)
+
+    def _constraint_ratio(self, r: torch.Tensor) -> torch.Tensor | None:
+        """(N,) the glideslope constraint's ratio at positions r (N, 3) after a step, as its
+        measure says (GlideslopeConstraint); None where the spec has none."""
+        gc = self.spec.glideslope_constraint
+        if gc is None:
+            return None
+        if gc.measure == "cone":
+            return r[:, 2] / r[:, :2].norm(dim=-1)
+        return self._path_ratio(self.rows.episode, r, gc.ref_height_m)
 
     def terminal_stats(self, mask: torch.Tensor) -> TerminalStats:
         """Terminal statistics of the rows in `mask` (call right after `step`)."""
@@ -287,16 +300,19 @@ class LanderSim:
         return self._glideslope(self.rows.episode[mask], st.r[mask], st.v[mask])
 
     def _glideslope(self, episode: torch.Tensor, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """Glideslope of the episodes in slots `episode` at positions r, velocities v (N, 3)."""
-        if self.path is None:
+        """Glideslope [deg] of the episodes in slots `episode` at positions r, velocities v (N, 3)."""
+        rew = self.spec.reward
+        if rew.glideslope == "velocity":
             return physics.velocity_glideslope_deg(v)
-        count, height = self.path_count[episode], self.spec.reward.glideslope_ref_height_m
+        return torch.rad2deg(torch.atan(self._path_ratio(episode, r, rew.glideslope_ref_height_m)))
 
-        def paths(slots):  # (N, K, 3), oldest first
-            return self.path[:, slots].transpose(0, 1)
-
+    def _path_ratio(self, episode: torch.Tensor, r: torch.Tensor, height: float) -> torch.Tensor:
+        """The authors' path ratio gs (physics.path_ratio) of the episodes in slots `episode` at
+        positions r (N, 3), from the latest stored position more than `height` away in altitude."""
+        count = self.path_count[episode]
         if torch.compiler.is_compiling():  # traced: no data-dependent branch
-            return physics.path_glideslope_deg(paths(episode), count, r, height)
+            paths = self.path[:, episode].transpose(0, 1)  # (N, K, 3), oldest first
+            return physics.path_ratio(*physics.path_reference(paths, count, r, height), r)
         # The reference is usually a few steps back: search the latest RECENT_PATH_STEPS first
         # (oldest first; before step 0 it repeats step 0), then the whole path for the rows
         # whose reference is older. The same reference as one search over the whole path.
@@ -306,8 +322,10 @@ class LanderSim:
         ref, found = physics.path_reference(recent, torch.where(count > 0, RECENT_PATH_STEPS, 0), r, height)
         older = ~found & (count > RECENT_PATH_STEPS)
         if bool(older.any()):
-            ref[older], found[older] = physics.path_reference(paths(episode[older]), count[older], r[older], height)
-        return physics.glideslope_from_reference_deg(ref, found, r)
+            slots = episode[older]
+            ref[older], found[older] = physics.path_reference(self.path[:, slots].transpose(0, 1), count[older],
+                                                              r[older], height)
+        return physics.path_ratio(ref, found, r)
 
     @property
     def max_steps(self) -> int:

@@ -124,12 +124,11 @@ def path_reference(path: torch.Tensor, count: torch.Tensor, r: torch.Tensor,
     return ref, last >= 0
 
 
-def glideslope_from_reference_deg(ref: torch.Tensor, found: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
-    """gs = |z_ref - z| / |xy_ref - xy| (PATH_GLIDESLOPE_NONE where no reference was found),
-    as atan(gs) in degrees. ref, r (N, 3); found (N,) bool. -> (N,)."""
+def path_ratio(ref: torch.Tensor, found: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+    """gs = |z_ref - z| / |xy_ref - xy| (PATH_GLIDESLOPE_NONE where no reference was found;
+    inf for a purely vertical path). ref, r (N, 3); found (N,) bool. -> (N,)."""
     gs = (ref[:, 2] - r[:, 2]).abs() / (ref[:, :2] - r[:, :2]).norm(dim=-1)
-    gs = torch.where(found, gs, torch.full_like(gs, PATH_GLIDESLOPE_NONE))
-    return torch.rad2deg(torch.atan(gs))
+    return torch.where(found, gs, torch.full_like(gs, PATH_GLIDESLOPE_NONE))
 
 
 def path_glideslope_deg(path: torch.Tensor, count: torch.Tensor, r: torch.Tensor,
@@ -142,5 +141,4 @@ def path_glideslope_deg(path: torch.Tensor, count: torch.Tensor, r: torch.Tensor
 
     path (N, K, 3) navigation-step positions, of which the first count (N,) are
     valid; r (N, 3) the current position. -> (N,)."""
-    ref, found = path_reference(path, count, r, ref_height_m)
-    return glideslope_from_reference_deg(ref, found, r)
+    return torch.rad2deg(torch.atan(path_ratio(*path_reference(path, count, r, ref_height_m), r)))

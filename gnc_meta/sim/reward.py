@@ -2,9 +2,11 @@
 
 The reward of a step is two streams, discounted apart in training:
     shaping  = tracking + effort + bias   (dense)
-    terminal = bonus + constraint         (landing bonus; exp3's glideslope-constraint penalty)
-Each term is a (N,) tensor of `RewardTerms`, so it can be summed per episode and logged.
-Termination is three named conditions; `Outcome` is what episodes.csv.gz records.
+    terminal = bonus                      (landing bonus)
+plus exp3's glideslope constraint, constraint_margin (dense, near its limit) and constraint (where
+it ended the episode), in the stream its spec names (the authors': shaping; the cone reading:
+terminal). Each term is a (N,) tensor of `RewardTerms`, so it can be summed per episode and logged.
+Termination is named conditions; `Outcome` is what episodes.csv.gz records.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ class Outcome(enum.IntEnum):
     LANDED = 1
     TIMEOUT = 2
     DIVERGED = 3
-    GLIDESLOPE = 4  # left the glideslope constraint's cone (exp3)
+    GLIDESLOPE = 4  # ended by exp3's glideslope constraint (either measure, GlideslopeConstraint)
 
     @property
     def label(self) -> str:
@@ -40,56 +42,81 @@ class RewardTerms:
     effort: torch.Tensor  # beta |T| / effort_scale_n
     bias: float | torch.Tensor  # the paper's gamma, constant per step
     bonus: torch.Tensor  # eta if the touchdown is within the landing limits
+    constraint_margin: float | torch.Tensor = 0.0  # the glideslope constraint's dense term near its limit
     constraint: float | torch.Tensor = 0.0  # the glideslope constraint's penalty where it ended the episode
+    # Which stream the two constraint terms go to (GlideslopeConstraint.stream); not a term.
+    constraint_stream: str = dataclasses.field(default="shaping", metadata={"term": False})
+
+    @property
+    def _constraint(self) -> float | torch.Tensor:
+        return self.constraint_margin + self.constraint
 
     @property
     def shaping(self) -> torch.Tensor:
-        return self.tracking + self.effort + self.bias
+        dense = self.tracking + self.effort + self.bias
+        return dense + self._constraint if self.constraint_stream == "shaping" else dense
 
     @property
     def terminal(self) -> torch.Tensor:
-        return self.bonus + self.constraint
+        return self.bonus + self._constraint if self.constraint_stream == "terminal" else self.bonus
 
     def as_tensors(self) -> dict[str, torch.Tensor]:
         """Every term as a (N,) tensor, by name (for per-episode logs)."""
         n = self.tracking.shape[0]
-        return {f.name: torch.as_tensor(getattr(self, f.name), dtype=self.tracking.dtype).expand(n)
-                for f in dataclasses.fields(self)}
+        return {name: torch.as_tensor(getattr(self, name), dtype=self.tracking.dtype).expand(n)
+                for name in TERM_NAMES}
 
 
-TERM_NAMES = tuple(f.name for f in dataclasses.fields(RewardTerms))
+TERM_NAMES = tuple(f.name for f in dataclasses.fields(RewardTerms) if f.metadata.get("term", True))
 
 
-def glideslope_violated(spec: LanderSpec, r: torch.Tensor, landed: torch.Tensor) -> torch.Tensor | None:
-    """(N,) bool: above the target plane and outside the constraint's cone z >= ratio |r_xy|;
+def glideslope_violated(spec: LanderSpec, gs: torch.Tensor | None, landed: torch.Tensor) -> torch.Tensor | None:
+    """(N,) bool: the glideslope constraint ends the episode, its ratio gs (N,) below min_ratio;
+    the path ratio at touchdown too (REFERENCE), the cone reading only above the target plane.
     None where the spec has no constraint."""
     gc = spec.glideslope_constraint
     if gc is None:
         return None
-    return ~landed & (r[:, 2] < gc.min_ratio * r[:, :2].norm(dim=-1))
+    below = gs < gc.min_ratio
+    return below & ~landed if gc.measure == "cone" else below
+
+
+def constraint_margin(spec: LanderSpec, gs: torch.Tensor | None) -> float | torch.Tensor:
+    """(N,) the constraint's dense term: -exp(-max(0, gs - min_ratio) / tau) where gs < min_ratio
+    + margin (-1 at or below the limit, -exp(-margin / tau) at its edge), else 0; 0.0 where the
+    spec has no constraint or no margin."""
+    gc = spec.glideslope_constraint
+    if gc is None or gc.margin is None:
+        return 0.0
+    near = -torch.exp(-(gs - gc.min_ratio).clamp_min(0.0) / gc.tau)
+    return torch.where(gs < gc.min_ratio + gc.margin, near, torch.zeros_like(gs))
 
 
 def reward_terms(spec: LanderSpec, v: torch.Tensor, v_targ: torch.Tensor, thrust: torch.Tensor,
-                 success: torch.Tensor, violated: torch.Tensor | None = None) -> RewardTerms:
-    """The terms on the true state after a step: v, v_targ, thrust (N, 3), success (N,) bool,
-    `violated` (N,) bool from `glideslope_violated` (None: no constraint)."""
-    rew = spec.reward
-    constraint = 0.0 if violated is None else spec.glideslope_constraint.penalty * violated.to(v.dtype)
+                 success: torch.Tensor, gs: torch.Tensor | None = None,
+                 violated: torch.Tensor | None = None) -> RewardTerms:
+    """The terms on the true state after a step: v, v_targ, thrust (N, 3), success (N,) bool;
+    the constraint's ratio gs (N,) and `violated` (N,) bool from `glideslope_violated` (None: no
+    constraint)."""
+    rew, gc = spec.reward, spec.glideslope_constraint
+    constraint = 0.0 if violated is None else gc.penalty * violated.to(v.dtype)
     return RewardTerms(tracking=rew.alpha * (v - v_targ).norm(dim=-1),
                        effort=rew.beta * thrust.norm(dim=-1) / spec.effort_scale_n,
                        bias=rew.bias,
                        bonus=rew.bonus * success.to(v.dtype),
-                       constraint=constraint)
+                       constraint_margin=constraint_margin(spec, gs),
+                       constraint=constraint,
+                       constraint_stream=gc.stream if gc is not None else "shaping")
 
 
 @dataclass
 class Termination:
     """The named end conditions of one step, (N,) bool each; at most one is True per row."""
 
-    landed: torch.Tensor  # touchdown, z < 0 (terminated)
+    landed: torch.Tensor  # touchdown, z < 0, that the glideslope constraint did not end (terminated)
     timeout: torch.Tensor  # time limit (truncated)
     diverged: torch.Tensor  # range grew divergence_m over its running minimum (truncated)
-    glideslope: torch.Tensor | None = None  # left the glideslope constraint's cone (terminated; exp3)
+    glideslope: torch.Tensor | None = None  # ended by the glideslope constraint (terminated; exp3)
 
     @property
     def terminated(self) -> torch.Tensor:
@@ -114,7 +141,10 @@ class Termination:
 def termination(spec: LanderSpec, landed: torch.Tensor, dist: torch.Tensor, range_min: torch.Tensor,
                 t: torch.Tensor, violated: torch.Tensor | None = None) -> Termination:
     """landed (N,) bool, dist = |r| and its running minimum range_min (N,) [m], t (N,) [s],
-    `violated` (N,) bool from `glideslope_violated` (None: no constraint; it ends before the others)."""
+    `violated` (N,) bool from `glideslope_violated` (None: no constraint; it ends before the
+    others, a touchdown included)."""
+    if violated is not None:
+        landed = landed & ~violated
     running = ~landed if violated is None else ~landed & ~violated
     diverged = running & (dist > range_min + spec.termination.divergence_m)
     timeout = running & ~diverged & (t >= spec.termination.time_limit_s - 1e-9)

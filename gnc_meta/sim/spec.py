@@ -9,6 +9,7 @@ and is listed in docs/fidelity.md.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -205,14 +206,40 @@ class RewardSpec:
             raise ValueError(f"RewardSpec.glideslope must be 'path' or 'velocity', got {self.glideslope!r}")
 
 
+GLIDESLOPE_MEASURES = ("path", "cone")
+REWARD_STREAMS = ("shaping", "terminal")
+
+
 @dataclass(frozen=True)
 class GlideslopeConstraint:
-    """The authors' exp3 glideslope constraint (REFERENCE, Exp3; the paper does not mention it):
-    above the target plane the lander must stay in the cone z >= min_ratio |r_xy| (target-centred
-    frame); leaving it ends the episode (terminated) with `penalty` in the terminal stream."""
+    """The authors' exp3 glideslope constraint (REFERENCE, Exp3; the paper does not mention it).
 
-    min_ratio: float = 0.5  # REFERENCE: "limit 0.5 as a ratio" (about 26.6 deg)
+    measure "path" (theirs): after every navigation step the path ratio
+    gs = |z_ref - z| / |xy_ref - xy|, r_ref the latest earlier navigation-step position more than
+    ref_height_m away in altitude (gs = 100 when there is none), the landing bonus's measure.
+    Every step with gs < min_ratio + margin costs -exp(-max(0, gs - min_ratio) / tau); gs < min_ratio
+    ends the episode (terminated, touchdown included) with `penalty`. Both go to `stream`.
+    measure "cone" (our earlier reading, CONE_READING): the position ratio z / |r_xy| about the
+    target, checked above the target plane only."""
+
+    measure: str = "path"
+    min_ratio: float = 0.5  # REFERENCE: limit 0.5 (flight-path angle atan 0.5 = 26.6 deg)
+    margin: float | None = 0.1  # REFERENCE: margin 0.1; None: no dense term
+    tau: float = 0.05  # REFERENCE: tau 0.05
     penalty: float = -50.0  # REFERENCE: -50
+    ref_height_m: float = 2.0  # REFERENCE: the reference is more than 2 m away in altitude
+    stream: str = "shaping"  # REFERENCE: both terms in the shaping stream (discount 0.95)
+
+    def __post_init__(self):
+        if self.measure not in GLIDESLOPE_MEASURES:
+            raise ValueError(f"GlideslopeConstraint.measure must be one of {GLIDESLOPE_MEASURES}, got {self.measure!r}")
+        if self.stream not in REWARD_STREAMS:
+            raise ValueError(f"GlideslopeConstraint.stream must be one of {REWARD_STREAMS}, got {self.stream!r}")
+
+
+# Our reading before issue 33 (docs/fidelity.md): a position cone, no dense term, the -50 in the
+# terminal stream. Kept so that the rows trained under it can still be named and re-run.
+CONE_READING = GlideslopeConstraint(measure="cone", margin=None, stream="terminal")
 
 
 @dataclass(frozen=True)
@@ -270,6 +297,13 @@ class LanderSpec:
         return self.observation.dim
 
     @property
+    def stores_path(self) -> bool:
+        """Whether the simulator keeps each episode's navigation-step positions: the path
+        glideslope of the landing bonus or of the constraint needs them."""
+        gc = self.glideslope_constraint
+        return self.reward.glideslope == "path" or (gc is not None and gc.measure == "path")
+
+    @property
     def action_scale_n(self) -> float:
         """Thrust that an action of 1 commands: T_max, or the pulse thrust per axis."""
         return self.pulsed.thrust_n if self.pulsed else self.vehicle.thrust_max_n
@@ -277,10 +311,13 @@ class LanderSpec:
 
 def upgrade_spec_json(sim: dict) -> dict:
     """A LanderSpec as JSON (`io.to_jsonable`) from before `observation` replaced the
-    `observe_altitude` flag, or before the glideslope constraint or the bonus's glideslope measure, in today's fields (so older
-    checkpoints still match)."""
+    `observe_altitude` flag, or before the glideslope constraint, its measure or the bonus's
+    glideslope measure, in today's fields (so older checkpoints still match)."""
     sim = dict(sim)
     sim.setdefault("glideslope_constraint", None)
+    if isinstance(sim["glideslope_constraint"], dict) and "measure" not in sim["glideslope_constraint"]:
+        # before issue 33 the constraint was the position cone (CONE_READING)
+        sim["glideslope_constraint"] = {**dataclasses.asdict(CONE_READING), **sim["glideslope_constraint"]}
     if isinstance(sim.get("reward"), dict):  # before `glideslope`: the bonus tested the velocity angle
         sim["reward"] = {"glideslope": "velocity", "glideslope_ref_height_m": 2.0, **sim["reward"]}
     if "observe_altitude" in sim:
