@@ -9,8 +9,9 @@ and writes the project's terrain file (gnc_meta.sim.terrain) with its sha256.
 
 `default_terrain` is the map the exp3 experiments use, generated from a seed (the paper's
 HiRISE DTM near Uzboi Vallis is hundreds of MB and cannot be had here): a meandering
-valley between hills, elevations 0 to 380 m, a 350 m hill top under the target at
-(4000, 4000) m, 8 km x 8 km after doubling (DEFAULT below). It is committed at
+valley between hills, elevations 0 to 380 m, the ground under the target at (4000, 4000) m
+at 323.3 m (the authors' map, REFERENCE) on the flank of a 350 m hill whose top is 200 m north,
+8 km x 8 km after doubling (DEFAULT below). It is committed at
 data/dtm/exp3-default.npz; `gnc-meta dtm default` writes it again, the same bytes.
 """
 
@@ -37,7 +38,12 @@ class DefaultTerrain:
     half_width_m: float = 4000.0  # x of the half map, doubled by reflection about x = 4000
     height_m: float = 8000.0  # y extent
     target_xy_m: tuple[float, float] = (4000.0, 4000.0)  # paper: target at (4000, 4000, 400) in the DTM frame
+    # REFERENCE, Exp3: the authors' map is 323.28 m under the target (323.3 to our decimetre).
+    target_ground_m: float = 323.3
     hill_top_m: float = 350.0  # paper: "50m above the top of a hill at 350m elevation"
+    # Where that hill top is: our choice (REFERENCE puts it near, not under, the target); on the
+    # seam of the doubling, so that the mirror image does not make it two tops.
+    hill_top_xy_m: tuple[float, float] = (4000.0, 4200.0)
     elevation_range_m: tuple[float, float] = (0.0, 380.0)  # paper: "DTM elevations range from 0 to 380m"
     quantum_m: float = 0.1  # stored in decimetres (uint16)
     hills: int = 60  # random Gaussian hills
@@ -89,17 +95,33 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     z += north * relief
     lo, hi = params.elevation_range_m
     z = lo + (hi - lo) * (z - z.min()) / (z.max() - z.min())
-    # The target's hill: a smooth bump that puts its top at hill_top_m under the target.
-    tx, ty = params.target_xy_m
-    d2 = (X - tx) ** 2 + (Y - ty) ** 2
-    z += (params.hill_top_m - z[round(ty / post), round(tx / post)]) * np.exp(-d2 / (2 * 350.0 ** 2))
+    z = target_hill(z, X, Y, params)
     z = np.clip(z, lo, hi)
+    tx, ty = params.target_xy_m
     raw = np.round(reflect_join(z) / params.quantum_m).astype(np.uint16)
     source = (f"gnc-meta default exp3 terrain (gnc_meta.terrain.DefaultTerrain, seed {params.seed}): valley and "
-              f"hills, {lo:g} to {hi:g} m, hill top {params.hill_top_m:g} m under the target at "
-              f"({tx:g}, {ty:g}) m, {post:g} m posts, reflected and joined along x")
+              f"hills, {lo:g} to {hi:g} m, {params.target_ground_m:g} m under the target at ({tx:g}, {ty:g}) m "
+              f"on a hill with its {params.hill_top_m:g} m top at {params.hill_top_xy_m}, {post:g} m posts, "
+              "reflected and joined along x")
     terrain = TerrainMap((raw * params.quantum_m).astype(np.float32), post, (0.0, 0.0), source)
     return terrain, raw
+
+
+def target_hill(z: np.ndarray, X: np.ndarray, Y: np.ndarray, params: DefaultTerrain) -> np.ndarray:
+    """The half map z (ny, nx) at posts X, Y [m] blended towards the hill-top level with a
+    Gaussian weight w about the hill top: z + w (hill_top - z). At the top w = 1, so the top is
+    exactly hill_top_m and, where the map was below it, nothing rises above it (the top stays the
+    top, the hill keeps some texture on its flanks); the weight's width is the one that gives
+    target_ground_m under the target."""
+    post, (hx, hy), (tx, ty) = params.posting_m, params.hill_top_xy_m, params.target_xy_m
+    ground = z[round(ty / post), round(tx / post)]
+    w_target = (params.target_ground_m - ground) / (params.hill_top_m - ground)
+    if not 0.0 < w_target < 1.0 or (hx, hy) == (tx, ty):
+        raise ValueError(f"no hill from {params.hill_top_m:g} m at {params.hill_top_xy_m} gives "
+                           f"{params.target_ground_m:g} m under the target over the map's {ground:.1f} m")
+    two_sigma2 = ((tx - hx) ** 2 + (ty - hy) ** 2) / np.log(1.0 / w_target)
+    w = np.exp(-((X - hx) ** 2 + (Y - hy) ** 2) / two_sigma2)
+    return z + w * (params.hill_top_m - z)
 
 
 def write_default(path: Path, params: DefaultTerrain = DEFAULT) -> str:

@@ -157,15 +157,42 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
         cluster.execute_step(verify.step, tmp_path)
 
 
+# Issue 33 changed exp3's simulator (the authors' path glideslope constraint in place of our
+# position cone; the terrain regenerated with 323.3 m under the target, so a new sha256 and the
+# southern site's target height): every row over a terrain map awaits that retraining. These
+# are the only simulator fields its rows may differ in.
+ISSUE_33_SIM_FIELDS = ("glideslope_constraint", "observation.surface.sha256", "observation.surface.target_m")
+
+
+def sim_differences(a, b, prefix="") -> list[str]:
+    """The dotted paths where two simulator specs as JSON differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b))
+                for d in sim_differences(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+def awaits_issue_33(spec, policy: str, results: Path) -> bool:
+    """Whether a row of `spec` differs from what it was trained on only in issue 33's fields."""
+    from gnc_meta.sim.spec import upgrade_spec_json
+    from gnc_meta.sim.surfaces import HeightField
+
+    if not isinstance(getattr(spec.sim.observation, "surface", None), HeightField):
+        return False
+    manifest = json.loads((layout.seed_dir(results, spec.name, policy, 0) / layout.TRAIN_MANIFEST_FILE).read_text())
+    changed = sim_differences(upgrade_spec_json(manifest["sim"]), upgrade_spec_json(io.to_jsonable(spec.training_sim)))
+    return bool(changed) and all(d.startswith(ISSUE_33_SIM_FIELDS) for d in changed)
+
+
 def test_committed_results_are_up_to_date():
     """A fresh clone's results: the steps of every committed table row are done (nothing
-    would retrain or re-evaluate), so the code still accepts what produced them. The one
-    exception is named: GRU rows still trained with the per-gate weight init, before the
-    authors' stacked draw became the default, which reproduce retrains; their only difference
-    must be that init."""
+    would retrain or re-evaluate), so the code still accepts what produced them. The exceptions
+    are named: GRU rows still trained with the per-gate weight init, before the authors' stacked
+    draw became the default, which reproduce retrains (their only difference must be that init);
+    and the exp3 rows awaiting the issue-33 retraining (`awaits_issue_33`)."""
     from gnc_meta import tables
 
-    legacy = "trained with another configuration (gru_init: per_gate -> stacked)"
+    old_init = "gru_init: per_gate -> stacked"
     results = Path(__file__).resolve().parent.parent / "results"
     stale, checked = [], 0
     for spec in experiments.REGISTRY.values():
@@ -173,9 +200,15 @@ def test_committed_results_are_up_to_date():
         if not rows or not (results / spec.name / layout.TABLE_MANIFEST_FILE).exists():
             continue
         planned = plan.plan([spec.name], [0], results, policies=rows)
-        old_init = {p.step.policy for p in planned if p.step.kind == "train" and p.reason == legacy}
+        allowed = set()
+        for p in planned:
+            reasons = {old_init}
+            if p.step.kind == "train" and awaits_issue_33(spec, p.step.policy, results):
+                reasons |= {"sim", f"{old_init}; sim"}
+            if p.step.kind == "train" and p.reason in {f"trained with another configuration ({r})" for r in reasons}:
+                allowed.add(p.step.policy)
         stale += [f"{p.step.id}: {p.reason}" for p in planned if p.todo and p.step.kind != "table"
-                  and not (p.step.policy in old_init and p.reason in (legacy, "after train"))]
+                  and not (p.step.policy in allowed and (p.step.kind == "train" or p.reason == "after train"))]
         checked += len(planned)
     assert checked and not stale, stale
 

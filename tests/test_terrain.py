@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from cli_helpers import assert_ok, assert_user_error, invoke
-from gnc_meta import terrain as tr
+from gnc_meta import experiments, terrain as tr
 from gnc_meta.experiments import exp3
+from gnc_meta.sim.surfaces import HeightField
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, read_terrain, terrain_bytes
 
 DATA = Path(__file__).parent / "data" / "dtm"
@@ -143,7 +144,14 @@ def test_default_terrain_is_the_papers_shape(default):
     assert default.posting_m == p.posting_m and z.shape == (1601, 1601)
     assert default.extent_m == (0.0, 8000.0, 0.0, 8000.0)  # 8 km x 8 km after doubling
     assert z.min() == 0.0 and z.max() == pytest.approx(380.0)  # "elevations range from 0 to 380m"
-    assert default.elevation_at(4000.0, 4000.0) == pytest.approx(350.0)  # the hill top under the target
+    # REFERENCE: 323.28 m under the target (the authors' map), on a hill whose 350 m top is near it.
+    assert default.elevation_at(*p.target_xy_m) == pytest.approx(p.target_ground_m, abs=1e-4)
+    assert p.target_ground_m == 323.3 and p.hill_top_m == 350.0 and p.target_xy_m == (4000.0, 4000.0)
+    hx, hy = p.hill_top_xy_m
+    assert 0 < np.hypot(hx - 4000.0, hy - 4000.0) <= 500.0  # near the target, not under it
+    near = z[round((hy - 1000) / p.posting_m):round((hy + 1000) / p.posting_m) + 1,
+             round((hx - 1000) / p.posting_m):round((hx + 1000) / p.posting_m) + 1]
+    assert default.elevation_at(hx, hy) == pytest.approx(350.0) and near.max() == pytest.approx(350.0)  # its top
     assert default.elevation_at(4000.0, 1000.0) == pytest.approx(exp3.SOUTH_GROUND_M, abs=1e-4)
     np.testing.assert_array_equal(z[:, :801], z[:, 800:][:, ::-1])  # reflected and joined along x
     for spec in exp3.EXPERIMENTS:
@@ -151,6 +159,25 @@ def test_default_terrain_is_the_papers_shape(default):
     # The southern site is smoother (the paper: performance degrades there).
     rough = [np.abs(np.diff(z[i - 100:i + 100, 700:900], axis=1)).mean() for i in (200, 800)]
     assert rough[0] < 0.7 * rough[1]
+
+
+def test_every_target_is_above_its_terrain():
+    """Each registered experiment over a terrain map: its target above the ground under it
+    (REFERENCE: every target must be above its terrain)."""
+    over_terrain = [spec for spec in experiments.REGISTRY.values()
+                    if isinstance(getattr(spec.sim.observation, "surface", None), HeightField)]
+    assert len(over_terrain) >= 5
+    maps = {}
+    for spec in over_terrain:
+        surface = spec.sim.observation.surface
+        key = (surface.path, surface.sha256)
+        if key not in maps:
+            maps[key] = read_terrain(surface.path, surface.sha256)
+        x, y, z = surface.target_m
+        assert z > maps[key].elevation_at(x, y), spec.name
+    pointing = experiments.get("exp3-pointing").sim.observation.surface
+    assert pointing.target_m[2] - maps[(pointing.path, pointing.sha256)].elevation_at(4000.0, 4000.0) == \
+        pytest.approx(6.7, abs=1e-3)  # REFERENCE: 6.7 m above the ground
 
 
 def test_default_terrain_regenerates_the_committed_file(default, tmp_path):
