@@ -175,9 +175,11 @@ def test_every_target_is_above_its_terrain():
             maps[key] = read_terrain(surface.path, surface.sha256)
         x, y, z = surface.target_m
         assert z > maps[key].elevation_at(x, y), spec.name
-    pointing = experiments.get("exp3-pointing").sim.observation.surface
-    assert pointing.target_m[2] - maps[(pointing.path, pointing.sha256)].elevation_at(4000.0, 4000.0) == \
-        pytest.approx(6.7, abs=1e-3)  # REFERENCE: 6.7 m above the ground
+    for name in ("exp3-pointing", "exp3-pointing-south"):  # as high above the ground as the authors' (6.7 m)
+        surface = experiments.get(name).sim.observation.surface
+        x, y, z = surface.target_m
+        ground = maps[(surface.path, surface.sha256)].elevation_at(x, y)
+        assert z - ground == pytest.approx(exp3.POINTING_CLEARANCE_M, abs=1e-3), name
 
 
 def test_default_terrain_regenerates_the_committed_file(default, tmp_path):

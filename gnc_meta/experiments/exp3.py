@@ -18,10 +18,9 @@ from gnc_meta.experiments.base import ExperimentSpec, paper_tables
 from gnc_meta.sim.surfaces import HeightField
 from gnc_meta.sim.sensors import RADAR_FOUR, AltimeterSpec, PointingLaw
 from gnc_meta.sim.spec import GlideslopeConstraint, InitialConditions, LanderSpec, box
-from gnc_meta.terrain import DEFAULT as DEFAULT_TERRAIN, DEFAULT_PATH
 
 # The committed default terrain (data/dtm/README.md); gnc-meta dtm default writes it again.
-TERRAIN_PATH = DEFAULT_PATH
+TERRAIN_PATH = "data/dtm/exp3-default.npz"
 TERRAIN_SHA256 = "ce57a531576b86bd31caf0a85b23f5ab785e2f6fd92253f3211ab46af48e629e"
 
 # DTM-frame regions the map must cover: the deployment area plus the beams' footprints
@@ -61,10 +60,10 @@ EXP3 = ExperimentSpec(
 )
 
 # Target pointing (REFERENCE, Exp3): boresight -r_hat, so the beams bracket the target;
-# target 330 m high in the DTM frame (6.7 m above the ground under it); z = 1000 m, x in [0, 1000],
-# y in [-500, 500], vx in [-30, -10], vy in [-30, 30], vz in [-50, -40]; no glideslope constraint.
-POINTING_TARGET_Z_M = 330.0
-POINTING_TERRAIN = replace(EXP3_TERRAIN, target_m=(4000.0, 4000.0, POINTING_TARGET_Z_M), cover_m=POINTING_COVER)
+# target 330 m high in the DTM frame; z = 1000 m, x in [0, 1000], y in [-500, 500],
+# vx in [-30, -10], vy in [-30, 30], vz in [-50, -40]; no glideslope constraint.
+POINTING_TERRAIN = replace(EXP3_TERRAIN, target_m=(4000.0, 4000.0, 330.0), cover_m=POINTING_COVER)
+POINTING_CLEARANCE_M = 6.7  # REFERENCE: that target is 6.7 m above the ground under it (tests check)
 POINTING_SIM = replace(
     EXP3_SIM,
     initial=InitialConditions(position_m=box((0, 1000), (-500, 500), (1000, 1000)),
@@ -93,8 +92,7 @@ EXP3_POINTING = ExperimentSpec(
 # degrades" (no table): 3 km south of the main site, over the default map's smoother south;
 # the target as high above the local ground as at the main site (6.7 m).
 SOUTH_GROUND_M = 162.3  # default terrain at (4000, 1000) m (tests/test_terrain.py checks it)
-SOUTH_TARGET_Z_M = round(SOUTH_GROUND_M + POINTING_TARGET_Z_M - DEFAULT_TERRAIN.target_ground_m, 1)
-SOUTH_TERRAIN = replace(POINTING_TERRAIN, target_m=(4000.0, 1000.0, SOUTH_TARGET_Z_M),
+SOUTH_TERRAIN = replace(POINTING_TERRAIN, target_m=(4000.0, 1000.0, SOUTH_GROUND_M + POINTING_CLEARANCE_M),
                         cover_m=(3000.0, 5500.0, 0.0, 2000.0))
 EXP3_POINTING_SOUTH = ExperimentSpec(
     name="exp3-pointing-south",
