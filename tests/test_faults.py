@@ -577,7 +577,7 @@ def test_concurrent_writers_are_refused(tmp_path, evaluated):
     assert (out / layout.SUMMARY_FILE).read_bytes() == before
     # Released when its holder ends, even by kill -9: no stale lock.
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
-                               "from gnc_meta import io; l = io.dir_lock(Path(sys.argv[1])); l.__enter__(); "
+                               "from gnc_meta.common import io; l = io.dir_lock(Path(sys.argv[1])); l.__enter__(); "
                                "print('locked', flush=True); time.sleep(60)", str(out)],
                               stdout=subprocess.PIPE, text=True, cwd=REPO)
     assert holder.stdout.readline().strip() == "locked"
