@@ -28,6 +28,12 @@ vector entry point, also the default mode; pass `autoreset_mode="same_step"` for
 same-step autoreset). `render_mode="rgb_array"` (and "human", in a matplotlib window,
 when there is a display) draws the trajectory so far (gnc_meta.rendering).
 
+Privileged features: `privileged="shaping"` (a name of gnc_meta.sim.sensors.PRIVILEGED_FEATURES;
+the experiment's `critic_input` by default, so "shaping" in exp6) puts the ground-truth features
+that our critic trains on in `info["privileged"]` at every reset and step, float32, for the state
+of the observation returned with them: for an outside agent's critic (asymmetric actor-critic).
+The policy must not use them: deployed, it sees only the observation.
+
 Terminal statistics (the `info` of the last step of an episode) use the column
 names of `gnc_meta.evaluation.run_episodes`: r_f, v_f (3-vectors), r_f_norm_m,
 v_f_norm_mps, fuel_kg, glideslope_deg, time_s, success, outcome.
@@ -48,7 +54,7 @@ from gnc_meta import experiments
 from gnc_meta.registration import env_id, register_envs
 from gnc_meta.sim import state as sim_state
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim, Observation, Rows, StepOutput
-from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures
+from gnc_meta.sim.sensors import POLICY_OBSERVATION, PRIVILEGED_FEATURES, AltimeterSpec, StateFeatures
 from gnc_meta.sim.spec import LanderSpec
 
 # initial_state keys -> shape of one episode's value ((): scalar): the per-episode draws
@@ -165,6 +171,20 @@ def apply_initial_state(rows: Rows, state: dict[str, Any], spec: LanderSpec) -> 
     rows.state = sim_state.LanderState.initial(rows.params)
 
 
+def check_privileged(name: str | None) -> None:
+    if name is not None and name not in PRIVILEGED_FEATURES:
+        raise ValueError(f"privileged must be None or one of {sorted(PRIVILEGED_FEATURES)}, got {name!r}")
+
+
+def _observed(sim: LanderSim, info: dict[str, Any]) -> np.ndarray:
+    """The observation of every row (float32); the privileged features go to info["privileged"]
+    when the simulator computes them."""
+    seen = sim.observe()
+    if seen.privileged is not None:
+        info["privileged"] = seen.privileged.to(torch.float32).numpy()
+    return seen.vector.to(torch.float32).numpy()
+
+
 def _terminal_info(sim: LanderSim, out: StepOutput, mask: torch.Tensor) -> dict[str, Any]:
     """Terminal statistics of the rows in `mask`, batched (numpy, first axis = rows)."""
     stats = sim.terminal_stats(mask)
@@ -208,13 +228,15 @@ class LanderEnv(gymnasium.Env):
     # 5 frames per second: real time on Mars (0.2 s navigation period), sped up on the asteroid.
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 5}
 
-    def __init__(self, spec: LanderSpec, render_mode: str | None = None):
+    def __init__(self, spec: LanderSpec, render_mode: str | None = None, privileged: str | None = None):
+        check_privileged(privileged)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
                              f"got {render_mode!r}")
         super().__init__()
         # `self.spec` is gymnasium's EnvSpec (set by gymnasium.make); keep ours apart.
         self.lander_spec = spec
+        self.privileged = privileged
         self.observation_space = _observation_space(spec)
         self.action_space = _action_space()
         self.render_mode = render_mode
@@ -231,8 +253,11 @@ class LanderEnv(gymnasium.Env):
         else:
             self._drawer = self._window = None
 
-    def _obs(self) -> np.ndarray:
-        return self.sim.observe().vector[0].to(torch.float32).numpy()
+    def _obs(self, info: dict[str, Any]) -> np.ndarray:
+        obs = _observed(self.sim, info)
+        if "privileged" in info:
+            info["privileged"] = info["privileged"][0]
+        return obs[0]
 
     def observation(self) -> Observation:
         """The full observation of the current state (what batched controllers take)."""
@@ -243,7 +268,7 @@ class LanderEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         state = _check_options(options)
-        sim = LanderSim(self.lander_spec, 1, _torch_generator(self.np_random))
+        sim = LanderSim(self.lander_spec, 1, _torch_generator(self.np_random), privileged=self.privileged)
         if state:
             apply_initial_state(sim.rows, state, self.lander_spec)
         self.sim = sim
@@ -251,7 +276,8 @@ class LanderEnv(gymnasium.Env):
         if self.render_mode:
             self._path, self._thrust = [self._position()], None
             self._show()
-        return self._obs(), {}
+        info: dict[str, Any] = {}
+        return self._obs(info), info
 
     def _position(self) -> np.ndarray:
         return self.sim.rows.state.r[0].numpy().copy()
@@ -315,7 +341,7 @@ class LanderEnv(gymnasium.Env):
                 "success": bool(stats["success"][0]),
                 "outcome": str(stats["outcome"][0]),
             })
-        return self._obs(), shaping + terminal, terminated, truncated, info
+        return self._obs(info), shaping + terminal, terminated, truncated, info
 
 
 class LanderVectorEnv(VectorEnv):
@@ -347,7 +373,8 @@ class LanderVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, spec: LanderSpec, num_envs: int, render_mode: str | None = None,
-                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP):
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, privileged: str | None = None):
+        check_privileged(privileged)
         if render_mode is not None:
             raise ValueError(f"LanderVectorEnv has no render modes, got render_mode={render_mode!r}; render one "
                              "episode with gymnasium.make(..., render_mode='rgb_array')")
@@ -363,6 +390,7 @@ class LanderVectorEnv(VectorEnv):
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
         self.lander_spec = spec
+        self.privileged = privileged
         self.num_envs = int(num_envs)
         self.single_observation_space = _observation_space(spec)
         self.single_action_space = _action_space()
@@ -372,18 +400,16 @@ class LanderVectorEnv(VectorEnv):
         self.sim: LanderSim | None = None
         self._restart = torch.zeros(self.num_envs, dtype=torch.bool)  # next_step: rows to start anew
 
-    def _obs(self) -> np.ndarray:
-        return self.sim.observe().vector.to(torch.float32).numpy()
-
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         state = _check_options(options)
-        sim = LanderSim(self.lander_spec, self.num_envs, _torch_generator(self.np_random))
+        sim = LanderSim(self.lander_spec, self.num_envs, _torch_generator(self.np_random), privileged=self.privileged)
         if state:
             apply_initial_state(sim.rows, state, self.lander_spec)
         self.sim = sim
         self._restart = torch.zeros(self.num_envs, dtype=torch.bool)
-        return self._obs(), {}
+        info: dict[str, Any] = {}
+        return _observed(sim, info), info
 
     def _batched_terminal_info(self, out: StepOutput, done: torch.Tensor) -> dict[str, Any]:
         """Terminal statistics of the rows in `done`, as (num_envs, ...) arrays with `_<key>` masks."""
@@ -424,7 +450,7 @@ class LanderVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
             if bool(done.any()):
                 mask = done.numpy().copy()
-                last_obs = self._obs()
+                last_obs = self.sim.observe().vector.to(torch.float32).numpy()
                 final_obs = np.full(self.num_envs, None, dtype=object)
                 for i in np.flatnonzero(mask):
                     final_obs[i] = last_obs[i].copy()
@@ -437,25 +463,39 @@ class LanderVectorEnv(VectorEnv):
             self.sim.reset_rows(restart)
             self._restart = done.clone()
         reward = (shaping + terminal).numpy().copy()
-        return self._obs(), reward, terminated.numpy().copy(), truncated.numpy().copy(), infos
+        obs = _observed(self.sim, infos)
+        if "privileged" in infos:
+            infos["_privileged"] = everyone.copy()
+        return obs, reward, terminated.numpy().copy(), truncated.numpy().copy(), infos
 
 
 # ----- registration --------------------------------------------------------
-def _lander_spec(experiment: str, train: bool) -> LanderSpec:
+_EXPERIMENTS_CRITIC = object()  # default of `privileged`: what the experiment's critic sees
+
+
+def _lander_spec(experiment: str, train: bool, privileged) -> tuple[LanderSpec, str | None]:
+    """The experiment's test (or training) simulator and its privileged feature set: the
+    experiment's critic's unless `privileged` names one (or is None: none)."""
     exp = experiments.get(experiment)
-    return exp.training_sim if train else exp.sim
+    if privileged is _EXPERIMENTS_CRITIC:
+        privileged = None if exp.critic_input == POLICY_OBSERVATION else exp.critic_input
+    return exp.training_sim if train else exp.sim, privileged
 
 
-def make_env(experiment: str, train: bool = False, render_mode: str | None = None) -> LanderEnv:
+def make_env(experiment: str, train: bool = False, render_mode: str | None = None,
+             privileged: str | None = _EXPERIMENTS_CRITIC) -> LanderEnv:
     """LanderEnv of an experiment: its test environment, or its training one if `train`."""
-    return LanderEnv(_lander_spec(experiment, train), render_mode=render_mode)
+    spec, privileged = _lander_spec(experiment, train, privileged)
+    return LanderEnv(spec, render_mode=render_mode, privileged=privileged)
 
 
 def make_vector_env(experiment: str, num_envs: int, train: bool = False, render_mode: str | None = None,
-                    autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP) -> LanderVectorEnv:
+                    autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+                    privileged: str | None = _EXPERIMENTS_CRITIC) -> LanderVectorEnv:
     """LanderVectorEnv of an experiment (test environment, or training one if `train`)."""
-    return LanderVectorEnv(_lander_spec(experiment, train), num_envs, render_mode=render_mode,
-                           autoreset_mode=autoreset_mode)
+    spec, privileged = _lander_spec(experiment, train, privileged)
+    return LanderVectorEnv(spec, num_envs, render_mode=render_mode, autoreset_mode=autoreset_mode,
+                           privileged=privileged)
 
 
 __all__ = ["LanderEnv", "LanderVectorEnv", "apply_initial_state", "env_id", "make_env",

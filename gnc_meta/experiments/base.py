@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from gnc_meta.guidance.drdv_config import DrdvConfig
+from gnc_meta.sim.sensors import POLICY_OBSERVATION
 from gnc_meta.sim.spec import LanderSpec
 
 
@@ -54,6 +55,11 @@ class ExperimentSpec:
     train_episodes: int = 30_000  # paper's budget (REFERENCE)
     drdv: DrdvConfig | None = None  # None: DR/DV is not a baseline here
     options: tuple[str, ...] = ()  # physics options a variant may change (experiments/variants.py)
+    # The critic in training (TrainConfig.critic_input, critic_recurrent): the policy's observation
+    # or a named set of ground-truth features (sim.sensors.PRIVILEGED_FEATURES); GRU or not (None:
+    # as the policy). The paper is silent; the policy alone is deployed, so tests never need it.
+    critic_input: str = POLICY_OBSERVATION
+    critic_recurrent: bool | None = None
 
     @property
     def training_sim(self) -> LanderSpec:

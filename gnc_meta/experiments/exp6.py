@@ -49,9 +49,14 @@ EXP6_SIM = replace(
     observation=lidar(BENNU_SPC),
 )
 
+# REFERENCE (Exp6 critic; the paper is silent): in every exp6 row, the MLP's too, the authors'
+# value function is a GRU on the ground-truth shaping features [v - v_targ, t_go], not the LIDAR.
+PRIVILEGED_CRITIC = {"critic_input": "shaping", "critic_recurrent": True}
+
 EXP6 = ExperimentSpec(
     name="exp6",
     options=("rotation", "srp"),  # beyond the paper: the authors trained with both off (REFERENCE)
+    **PRIVILEGED_CRITIC,
     description="Asteroid landing from five Doppler LIDAR beams over the Bennu SPC v20 shape model (12.58 m)",
     sim=EXP6_SIM,
     policies=("mlp", "gru1", "gru20", "gru60"),
@@ -74,4 +79,5 @@ EXP6_RADAR = ExperimentSpec(
     policies=("gru60",),
     reproduces="none (beyond the paper: exp6's GRU-60 on a coarser shape model)",
     train_episodes=60_000,
+    **PRIVILEGED_CRITIC,
 )

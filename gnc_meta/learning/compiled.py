@@ -109,7 +109,8 @@ def check(make_sim: Callable, policy, scaler, episodes: int, step: Callable) -> 
             for i, fn in enumerate((policy_step, step)):
                 rec = fn(sims[i], policy, scaler, hs[i], noise, std)
                 hs[i] = rec.h
-                outs.append((rec.raw, rec.action, rec.logp, rec.reward_shaping, rec.done))
+                outs.append((rec.raw, rec.action, rec.logp, rec.reward_shaping, rec.done)
+                            + ((rec.privileged,) if rec.privileged is not None else ()))
             for a, b in zip(*outs):
                 if not _agree(a, b):
                     raise RuntimeError("the compiled rollout step disagrees with the eager one")

@@ -18,6 +18,7 @@ import torch
 from gnc_meta.guidance import GRU_INIT
 from gnc_meta.guidance.networks import ObsScaler, PolicyNet, ValueNet
 from gnc_meta.sim.lander import LanderSim
+from gnc_meta.sim.sensors import POLICY_OBSERVATION, PRIVILEGED_FEATURES
 from gnc_meta.sim.spec import LanderSpec
 
 
@@ -77,6 +78,14 @@ class TrainConfig:
     over each of nn.GRU's stacked gate matrices, as the authors' code does (REFERENCE.md), or
     "per_gate", each gate's block on its own (our earlier reading; on exp1 it made the failure
     corner's misses rarer and exp2's touchdowns faster, docs/findings.md)."""
+    critic_input: str = POLICY_OBSERVATION
+    """What the value network sees: "observation", the policy's own (scaled by its scaler), or a
+    named set of ground-truth features (sensors.PRIVILEGED_FEATURES, e.g. "shaping") with a
+    running scaler of its own. The paper is silent; the authors' exp6 critic sees "shaping"
+    (REFERENCE; ExperimentSpec.critic_input sets it per experiment). Only the policy is deployed."""
+    critic_recurrent: bool | None = None
+    """Whether the value network's layer 2 is a GRU; None: as the policy's. It is unrolled as
+    the policy is (T = 1 for an MLP policy). The authors' exp6 critic is a GRU for every policy."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
@@ -85,10 +94,22 @@ class TrainConfig:
             raise ValueError(f"unroll_steps must be >= 1, got {self.unroll_steps}")
         if self.episodes < 1 or self.episodes_per_update < 1:
             raise ValueError("episodes and episodes_per_update must be >= 1")
+        if self.critic_input != POLICY_OBSERVATION and self.critic_input not in PRIVILEGED_FEATURES:
+            raise ValueError(f"critic_input must be {POLICY_OBSERVATION!r} or one of {sorted(PRIVILEGED_FEATURES)}, "
+                             f"got {self.critic_input!r}")
 
     @property
     def updates(self) -> int:
         return math.ceil(self.episodes / self.episodes_per_update)
+
+    @property
+    def privileged(self) -> str | None:
+        """The privileged feature set the critic sees (None: the policy's observation)."""
+        return None if self.critic_input == POLICY_OBSERVATION else self.critic_input
+
+    @property
+    def value_recurrent(self) -> bool:
+        return self.recurrent if self.critic_recurrent is None else self.critic_recurrent
 
 
 @dataclass
@@ -104,6 +125,8 @@ class Rollout:
     mask: torch.Tensor  # (L, E) bool: the episode was running at this step
     h_policy: torch.Tensor | None  # (L, E, H) policy hidden state before each step
     stats: "EpisodeStats"  # terminal statistics of the E episodes
+    raw_privileged: torch.Tensor | None = None  # (L, E, d) float64 ground-truth features (privileged critic)
+    critic_obs: torch.Tensor | None = None  # (L, E, d) what the value net sees, scaled (PPO.update_scalers)
 
     @property
     def steps(self) -> int:
@@ -119,9 +142,10 @@ class EpisodeStats:
     success: torch.Tensor  # (E,) bool: landed within the limits
 
 
-def lander_factory(spec: LanderSpec, device: torch.device | str | None = None
+def lander_factory(spec: LanderSpec, device: torch.device | str | None = None, privileged: str | None = None
                    ) -> Callable[[int, torch.Generator], LanderSim]:
-    return lambda n, generator: LanderSim(spec, n, generator, device=device)
+    """Simulators of `spec` that also observe the `privileged` features (TrainConfig.privileged)."""
+    return lambda n, generator: LanderSim(spec, n, generator, device=device, privileged=privileged)
 
 
 class StepRecord(NamedTuple):
@@ -136,6 +160,7 @@ class StepRecord(NamedTuple):
     reward_terminal: torch.Tensor  # float32
     done: torch.Tensor
     success: torch.Tensor
+    privileged: torch.Tensor | None  # (E, d) ground-truth features before the step (None: not asked for)
 
 
 def policy_step(sim, policy: PolicyNet, scaler: ObsScaler, h: torch.Tensor | None, noise: torch.Tensor,
@@ -144,14 +169,15 @@ def policy_step(sim, policy: PolicyNet, scaler: ObsScaler, h: torch.Tensor | Non
     `noise` (drawn by the caller, so the random stream is the same compiled or not),
     step the simulator. The unit `collect` compiles (gnc_meta.learning.compiled); it returns
     only what `collect` keeps, so that the compiled step allocates no unused outputs."""
-    raw = sim.observe().vector
+    seen = sim.observe()
+    raw = seen.vector
     x = scaler(raw)
     mean, h = policy(x.unsqueeze(1), h)
     mean = mean.squeeze(1)
     action = mean + std * noise
     out = sim.step(action)
     return StepRecord(raw, x, h, action, policy.log_prob(mean, action), out.reward_shaping.float(),
-                      out.reward_terminal.float(), out.done, out.success)
+                      out.reward_terminal.float(), out.done, out.success, getattr(seen, "privileged", None))
 
 
 def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: int,
@@ -173,7 +199,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
     h = torch.zeros(1, episodes, policy.trunk.hidden_size, device=device) if recurrent else None
     std = (0.5 * policy.log_var.detach()).exp()
     act_dim = policy.log_var.shape[0]
-    obs_l, raw_obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l = [], [], [], [], [], [], [], []
+    obs_l, raw_obs_l, act_l, logp_l, rs_l, rt_l, mask_l, h_l, priv_l = [], [], [], [], [], [], [], [], []
     r_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
     v_f = torch.zeros(episodes, 3, dtype=torch.float64, device=device)
     success = torch.zeros(episodes, dtype=torch.bool, device=device)
@@ -191,6 +217,8 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
             logp_l.append(rec.logp)
             rs_l.append(rec.reward_shaping)
             rt_l.append(rec.reward_terminal)
+            if rec.privileged is not None:
+                priv_l.append(rec.privileged)
             mask_l.append(alive.clone())
             ended = rec.done & alive
             if bool(ended.any()):
@@ -213,6 +241,7 @@ def collect(make_sim: Callable, policy: PolicyNet, scaler: ObsScaler, episodes: 
         reward_shaping=stack(rs_l), reward_terminal=stack(rt_l),
         mask=stack(mask_l).bool(), h_policy=stack(h_l) if recurrent else None,
         stats=EpisodeStats(r_f=r_f.norm(dim=-1), v_f=v_f.norm(dim=-1), success=success),
+        raw_privileged=stack(priv_l) if priv_l else None,
     )
     return rollout, torch.stack(raw_obs_l)[mask]  # the running steps' raw observations, step by step
 
@@ -283,6 +312,7 @@ class Chunks:
     running at their first step): what one PPO update trains on."""
 
     obs: torch.Tensor  # (B, T, obs_dim) scaled observations
+    critic_obs: torch.Tensor  # (B, T, d) what the value net sees (`obs` itself unless privileged)
     action: torch.Tensor  # (B, T, act_dim)
     logp: torch.Tensor  # (B, T) log-probability under the rollout's policy
     mask: torch.Tensor  # (B, T) float: 1 where the episode was running
@@ -309,8 +339,11 @@ class PPO:
         self.cfg = cfg
         # Built on the CPU (the same initial weights for a seed everywhere), then moved.
         self.policy = PolicyNet(obs_dim, act_dim, cfg.recurrent, cfg.log_var_init, cfg.gru_init).to(device)
-        self.value = ValueNet(obs_dim, cfg.recurrent, cfg.gru_init).to(device)
+        critic_dim = PRIVILEGED_FEATURES[cfg.privileged].dim if cfg.privileged else obs_dim
+        self.value = ValueNet(critic_dim, cfg.value_recurrent, cfg.gru_init).to(device)
         self.scaler = ObsScaler(obs_dim).to(device)
+        # A privileged critic's features have their own scales: their own running scaler.
+        self.critic_scaler = ObsScaler(critic_dim).to(device) if cfg.privileged else None
         self.base_policy_lr = cfg.policy_lr / math.sqrt(self.policy.trunk.hidden_size)
         self.policy_opt = torch.optim.Adam([
             {"params": list(self.policy.trunk.parameters()), "lr_scale": 1.0},
@@ -325,8 +358,10 @@ class PPO:
         mask = chunk(rollout.mask, T)  # (B, T)
         keep = mask[:, 0]  # a chunk is used if its episode was running at its first step
         h_v = self.value_hidden(rollout)
+        obs = chunk(rollout.obs, T)[keep]
         return Chunks(
-            obs=chunk(rollout.obs, T)[keep], action=chunk(rollout.action, T)[keep],
+            obs=obs, critic_obs=obs if rollout.critic_obs is None else chunk(rollout.critic_obs, T)[keep],
+            action=chunk(rollout.action, T)[keep],
             logp=chunk(rollout.logp, T)[keep], mask=mask[keep].float(),
             target=chunk(value_targets(rollout, self.cfg), T)[keep],
             h_pi=chunk_start(rollout.h_policy, T)[:, keep] if rollout.h_policy is not None else None,
@@ -335,14 +370,24 @@ class PPO:
 
     def value_hidden(self, rollout: Rollout) -> torch.Tensor | None:
         """The value GRU's hidden state before each step, from one pass over whole episodes."""
-        if not self.cfg.recurrent:
+        if not self.cfg.value_recurrent:
             return None
-        obs = rollout.obs.transpose(0, 1)  # (E, L, d)
+        obs = (rollout.obs if rollout.critic_obs is None else rollout.critic_obs).transpose(0, 1)  # (E, L, d)
         with torch.no_grad():
             y = torch.tanh(self.value.trunk.l1(obs))
             hs, _ = self.value.trunk.l2(y)  # (E, L, H): state after each step
         h_before = torch.cat([torch.zeros_like(hs[:, :1]), hs[:, :-1]], dim=1)
         return h_before.transpose(0, 1)  # (L, E, H)
+
+    def update_scalers(self, rollout: Rollout, raw: torch.Tensor) -> None:
+        """After a rollout: scale a privileged critic's features with its scaler as it was during
+        the rollout (as the policy's observations were), then merge the rollout's running steps
+        (`raw`: the policy's raw observations, `collect`) into both scalers."""
+        if self.critic_scaler is not None:
+            mask = rollout.mask.unsqueeze(-1)
+            rollout.critic_obs = (self.critic_scaler(rollout.raw_privileged) * mask).to(rollout.obs.device)
+            self.critic_scaler.update(rollout.raw_privileged[rollout.mask])
+        self.scaler.update(raw)
 
     def update(self, rollout: Rollout, concurrent: bool = False) -> UpdateStats:
         """One PPO update. `concurrent`: run the value epochs in a second thread beside the
@@ -350,13 +395,15 @@ class PPO:
         when a core is free (`train.concurrent_update`)."""
         cfg = self.cfg
         if cfg.rescale_before_update:
-            obs = self.scaler(rollout.raw_obs) * rollout.mask.unsqueeze(-1)
-            rollout = replace(rollout, obs=obs.to(rollout.obs.device))
+            mask = rollout.mask.unsqueeze(-1)
+            obs = self.scaler(rollout.raw_obs) * mask
+            critic_obs = None if self.critic_scaler is None else self.critic_scaler(rollout.raw_privileged) * mask
+            rollout = replace(rollout, obs=obs.to(rollout.obs.device), critic_obs=critic_obs)
         data = self._chunks(rollout)
         mask, n = data.mask, data.mask.sum()
 
         with torch.no_grad():
-            v_old, _ = self.value(data.obs, data.h_v)
+            v_old, _ = self.value(data.critic_obs, data.h_v)
         adv = data.target - v_old
         a_mean = (adv * mask).sum() / n
         a_std = (((adv - a_mean) ** 2 * mask).sum() / n).sqrt()
@@ -428,7 +475,7 @@ class PPO:
         mask, n, target = data.mask, data.mask.sum(), data.target
         value_loss = 0.0
         for _ in range(cfg.value_epochs):
-            v, _ = self.value(data.obs, data.h_v)
+            v, _ = self.value(data.critic_obs, data.h_v)
             v_clipped = v_old + (v - v_old).clamp(-cfg.value_clip, cfg.value_clip)
             err = torch.maximum((v - target) ** 2, (v_clipped - target) ** 2)
             loss = (err * mask).sum() / n
@@ -440,9 +487,12 @@ class PPO:
         return value_loss
 
     def state_dict(self) -> dict:
-        return {"policy": self.policy.state_dict(), "value": self.value.state_dict(),
-                "scaler": self.scaler.state_dict(), "policy_opt": self.policy_opt.state_dict(),
-                "value_opt": self.value_opt.state_dict(), "servo": self.servo.state_dict()}
+        state = {"policy": self.policy.state_dict(), "value": self.value.state_dict(),
+                 "scaler": self.scaler.state_dict(), "policy_opt": self.policy_opt.state_dict(),
+                 "value_opt": self.value_opt.state_dict(), "servo": self.servo.state_dict()}
+        if self.critic_scaler is not None:
+            state["critic_scaler"] = self.critic_scaler.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.policy.load_state_dict(state["policy"])
@@ -451,3 +501,5 @@ class PPO:
         self.policy_opt.load_state_dict(state["policy_opt"])
         self.value_opt.load_state_dict(state["value_opt"])
         self.servo.load_state_dict(state["servo"])
+        if self.critic_scaler is not None:
+            self.critic_scaler.load_state_dict(state["critic_scaler"])

@@ -47,11 +47,13 @@ class CheckpointError(UserError):
 
 
 def config_for(policy: PolicyId, episodes: int | None, spec: ExperimentSpec, **overrides) -> TrainConfig:
-    """The TrainConfig of a policy name: mlp -> no GRU; gruT -> GRU unrolled T steps."""
+    """The TrainConfig of a policy name: mlp -> no GRU; gruT -> GRU unrolled T steps; the
+    critic as the experiment says (ExperimentSpec.critic_input, critic_recurrent)."""
     if not policy.learned:
         raise UserError("DR/DV is not trained; use gnc-meta evaluate --policy drdv")
     fields = {"episodes": episodes or spec.train_episodes, "recurrent": policy.kind == "gru",
-              "unroll_steps": policy.steps or 1}
+              "unroll_steps": policy.steps or 1, "critic_input": spec.critic_input,
+              "critic_recurrent": spec.critic_recurrent}
     return TrainConfig(**(fields | overrides))
 
 
@@ -94,7 +96,7 @@ def load_checkpoint(path: Path) -> dict:
 
 
 BOOKKEEPING = ("checkpoint_every",)  # TrainConfig fields that do not change the result
-RECURRENT_ONLY = ("gru_init",)  # TrainConfig fields that do not change an MLP's training
+RECURRENT_ONLY = ("gru_init",)  # TrainConfig fields that do not change a training without any GRU
 
 
 def _core_identity(ident: dict, ignore_budget: bool) -> dict:
@@ -102,7 +104,8 @@ def _core_identity(ident: dict, ignore_budget: bool) -> dict:
     written filled in as it was trained."""
     train_cfg = {**io.to_jsonable(TrainConfig()), **LEGACY_TRAIN, **ident["train"]}
     ignored = BOOKKEEPING + (("episodes",) if ignore_budget else ())
-    ignored += RECURRENT_ONLY if not train_cfg["recurrent"] else ()
+    critic_gru = train_cfg["recurrent"] if train_cfg["critic_recurrent"] is None else train_cfg["critic_recurrent"]
+    ignored += RECURRENT_ONLY if not (train_cfg["recurrent"] or critic_gru) else ()
     return {**ident, "train": {k: v for k, v in train_cfg.items() if k not in ignored},
             "sim": upgrade_spec_json(ident["sim"])}
 
@@ -115,8 +118,10 @@ def run_differences(saved: dict, identity: dict) -> list[str]:
     """What differs between two run identities, for messages: "field: old -> new" for each
     training field, the key's name for anything else (sim, seed, ...)."""
     a, b = _core_identity(saved, False), _core_identity(identity, False)
+    # A GRU-only field that one side ignores (it had no GRU) is not what changed.
+    fields = (set(a["train"]) & set(b["train"])) | (set(a["train"]) ^ set(b["train"])) - set(RECURRENT_ONLY)
     out = [f"{k}: {a['train'].get(k)} -> {b['train'].get(k)}"
-           for k in sorted(set(a["train"]) | set(b["train"])) if a["train"].get(k) != b["train"].get(k)]
+           for k in sorted(fields) if a["train"].get(k) != b["train"].get(k)]
     return out + [k for k in sorted(set(a) | set(b)) if k != "train" and a.get(k) != b.get(k)]
 
 
@@ -200,7 +205,7 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
            resume: bool, restart: bool, on_update: Callable[[dict], None] | None) -> TrainResult:
     ckpt_path = out_dir / CHECKPOINT_FILE
     identity = run_identity(spec, policy, cfg, seed)
-    make_sim = lander_factory(spec.training_sim)
+    make_sim = lander_factory(spec.training_sim, privileged=cfg.privileged)
     obs_dim, act_dim = spec.training_sim.obs_dim, LanderSim.act_dim
 
     with torch.random.fork_rng():  # initial weights from the seed, global RNG left as it was
@@ -266,16 +271,16 @@ def _train(spec: ExperimentSpec, policy: PolicyId, cfg: TrainConfig, seed: int, 
                 # Warm-up: one rollout of the initial policy fills the observation scaler.
                 # (A checkpoint at update 0 was saved after it: a resumed run skips it.)
                 whole = False
-                _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T,
-                                 step)
-                ppo.scaler.update(raw)
+                warm, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen,
+                                    T, step)
+                ppo.update_scalers(warm, raw)
                 whole = True
             while update < cfg.updates and not stop:
                 whole = False
                 t_update = time.perf_counter()
                 rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
                                        sim_gen, action_gen, T, step)
-                ppo.scaler.update(raw)
+                ppo.update_scalers(rollout, raw)
                 stats = ppo.update(rollout, concurrent=concurrent)
                 update += 1
                 r_f, v_f = rollout.stats.r_f, rollout.stats.v_f

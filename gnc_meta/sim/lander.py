@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 
 from gnc_meta.sim import physics, state as state_mod
-from gnc_meta.sim.observation import make_observer
+from gnc_meta.sim.observation import make_observer, privileged_observer
 from gnc_meta.sim.reward import Outcome, RewardTerms, Termination, glideslope_violated, reward_terms, termination
 from gnc_meta.sim.shaping import target_velocity
 from gnc_meta.sim.spec import LanderSpec
@@ -60,6 +60,7 @@ class Observation:
     position: torch.Tensor  # (N, 3) estimated r [m]
     velocity: torch.Tensor  # (N, 3) estimated v [m/s]
     initial_mass: torch.Tensor  # (N,) true mass at episode start [kg] (DR/DV is given it)
+    privileged: torch.Tensor | None = None  # (N, d) ground-truth features, if the simulator was asked for them
 
 
 @dataclass
@@ -102,7 +103,10 @@ class LanderSim:
     act_dim = 3
 
     def __init__(self, spec: LanderSpec, num_episodes: int, generator: torch.Generator,
-                 dtype: torch.dtype = torch.float64, device: torch.device | str | None = None):
+                 dtype: torch.dtype = torch.float64, device: torch.device | str | None = None,
+                 privileged: str | None = None):
+        """`privileged`: a name of sensors.PRIVILEGED_FEATURES that `observe` also returns
+        (for a training critic or an outside agent's; None: none)."""
         self.spec = spec
         self.dtype = dtype
         self.device = torch.device(device or "cpu")
@@ -110,6 +114,7 @@ class LanderSim:
         self.gravity = torch.tensor(spec.gravity_mps2, dtype=dtype)  # CPU: used by the draws
         self.obs_dim = spec.obs_dim
         self.observer = make_observer(spec)
+        self.privileged_observer = privileged_observer(spec, privileged) if privileged else None
         if spec.asteroid is not None:
             self.target = torch.tensor(spec.asteroid.target_position_m, dtype=dtype, device=self.device)
         self.rows = self.sample_rows(num_episodes)
@@ -196,8 +201,10 @@ class LanderSim:
 
     def observe(self) -> Observation:
         nav = self.estimate()
-        vector = self.observer(self.rows.state, self.rows.params, nav)
-        return Observation(vector, nav.r, nav.v, self.rows.params.mass0)
+        state, params = self.rows.state, self.rows.params
+        vector = self.observer(state, params, nav)
+        extra = self.privileged_observer(state, params, nav) if self.privileged_observer else None
+        return Observation(vector, nav.r, nav.v, params.mass0, extra)
 
     # ----- dynamics -------------------------------------------------------
     def thrust(self, action: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,7 @@ from typing import Callable
 
 import torch
 
-from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures, altimeter_readings
+from gnc_meta.sim.sensors import PRIVILEGED_FEATURES, AltimeterSpec, StateFeatures, altimeter_readings
 from gnc_meta.sim.shaping import target_velocity
 from gnc_meta.sim.spec import LanderSpec
 from gnc_meta.sim.state import EpisodeParams, LanderState, NavEstimate
@@ -22,17 +22,23 @@ from gnc_meta.sim.surfaces import make_surface
 Observer = Callable[[LanderState, EpisodeParams, NavEstimate], torch.Tensor]
 
 
+def shaping_features(features: StateFeatures, shaping, r: torch.Tensor, v: torch.Tensor,
+                     shaping_speed: torch.Tensor) -> torch.Tensor:
+    """[v - v_targ, z, t_go] (without z if not `features.altitude`) of positions r, velocities v."""
+    v_targ, t_go = target_velocity(r, v, shaping_speed, shaping)
+    parts = [v - v_targ, r[:, 2:3], t_go.unsqueeze(-1)]
+    if not features.altitude:
+        del parts[1]
+    return torch.cat(parts, dim=-1)
+
+
 def state_features(spec: LanderSpec) -> Observer:
     """Paper Eq. (obs) [v - v_targ, z, t_go] (Mars) or Eq. (aobs) [v - v_targ, t_go] (asteroid),
     from the navigation estimate."""
-    altitude, shaping = spec.observation.altitude, spec.shaping
+    features, shaping = spec.observation, spec.shaping
 
     def observe(state: LanderState, params: EpisodeParams, nav: NavEstimate) -> torch.Tensor:
-        v_targ, t_go = target_velocity(nav.r, nav.v, params.shaping_speed, shaping)
-        parts = [nav.v - v_targ, nav.r[:, 2:3], t_go.unsqueeze(-1)]
-        if not altitude:
-            del parts[1]
-        return torch.cat(parts, dim=-1)
+        return shaping_features(features, shaping, nav.r, nav.v, params.shaping_speed)
 
     return observe
 
@@ -52,6 +58,17 @@ OBSERVERS: dict[type, Callable[[LanderSpec], Observer]] = {
     StateFeatures: state_features,
     AltimeterSpec: altimeter,
 }
+
+
+def privileged_observer(spec: LanderSpec, name: str) -> Observer:
+    """The privileged feature set `name` (PRIVILEGED_FEATURES) from the *true* state: what a
+    critic may see in training (and the Gymnasium env's info), never the deployed policy."""
+    features, shaping = PRIVILEGED_FEATURES[name], spec.shaping
+
+    def observe(state: LanderState, params: EpisodeParams, nav: NavEstimate) -> torch.Tensor:
+        return shaping_features(features, shaping, state.r, state.v, params.shaping_speed)
+
+    return observe
 
 
 def make_observer(spec: LanderSpec) -> Observer:

@@ -31,6 +31,17 @@ class StateFeatures:
         return 5 if self.altitude else 4
 
 
+POLICY_OBSERVATION = "observation"
+"""A critic input that is the policy's own observation (TrainConfig.critic_input)."""
+PRIVILEGED_FEATURES: dict[str, StateFeatures] = {
+    # REFERENCE (Exp6 critic): the authors' exp6 value function sees the ground-truth shaping
+    # features [v - v_targ (3), t_go], exp5's observation computed from the true state.
+    "shaping": StateFeatures(altitude=False),
+    "shaping_altitude": StateFeatures(altitude=True),  # Mars's [v - v_targ, z, t_go]
+}
+"""Named sets of ground-truth features a critic may see instead of the policy's observation."""
+
+
 @dataclass(frozen=True)
 class BeamPattern:
     """Beam k points `off_boresight_deg[k]` from the boresight, at azimuth `azimuth_deg[k]`
