@@ -134,11 +134,17 @@ def evaluate(
         "hold (SB3 zips are cloudpickled objects; torch.export archives may hold pickles). Pass it only for files "
         "from a source you trust. gnc-meta's own policy.pt and checkpoint.pt files hold tensors only and are "
         "always safe to open."),
+    test_noise: bool = typer.Option(
+        False, "--test-noise", help="Act with each learned policy's trained exploration noise (its Gaussian with the "
+        "learned log-variance, seeded from --seed) instead of the mean action, on the same test episodes; results "
+        "go to .../<policy>/test-noise/, beside the deterministic test (the paper's tables: the mean). The authors "
+        "tested exp6 both ways (REFERENCE)."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
-    under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/).
-    Every training seed found is evaluated, all on the same test episodes."""
+    under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/; with
+    --test-noise in their test-noise/ directory). Every training seed found is evaluated, all on
+    the same test episodes."""
     from gnc_meta.controllers import available_policies, load_controller, trained_seeds
     from gnc_meta import layout
     from gnc_meta.guidance.catalog import parse_policy
@@ -156,6 +162,9 @@ def evaluate(
                             "--policy-file FILE, and leave the row out of --policy")
     if policy_file and not experiment:
         raise UserError("--policy-file needs the experiment to test on, e.g. gnc-meta evaluate exp1 --policy-file FILE")
+    if test_noise and (policy_file or any(not pid.learned for pid in chosen or ())):
+        raise UserError("--test-noise tests gnc-meta's learned policies (mlp, gru<T>) with their exploration noise; "
+                        "DR/DV and --policy-file agents have none")
     if policy_file:
         from gnc_meta.guidance.external import check_trusted
 
@@ -167,6 +176,8 @@ def evaluate(
         names = [p.name for p in chosen] if chosen else available_policies(spec, results_dir)
         for name in names:
             pid = parse_policy(name)
+            if test_noise and not pid.learned:  # the default rows: DR/DV has no noise to test with
+                continue
             # Every training seed of the row, on the same test episodes; loaded up front,
             # so a missing or corrupt policy fails before any work.
             for train_seed in trained_seeds(results_dir, spec.name, pid) or [0]:
@@ -185,10 +196,10 @@ def evaluate(
     for spec in {spec.name: spec for spec, *_ in jobs}.values():
         stages.check_before_work(spec, episodes)
     for spec, pid, train_seed, _ in jobs:  # where each row's results go, before any work
-        ensure_dir(layout.seed_dir(results_dir, spec.name, pid.name, train_seed))
+        ensure_dir(layout.test_dir(results_dir, spec.name, pid.name, train_seed, test_noise))
     torch.set_num_threads(threads)
     for spec, pid, train_seed, controller in jobs:
-        do_evaluate(spec, pid, episodes, seed, results_dir, controller, train_seed)
+        do_evaluate(spec, pid, episodes, seed, results_dir, controller, train_seed, test_noise)
 
 
 @app.command()
@@ -244,7 +255,7 @@ def print_seed_spread(spec, results_dir: Path, csv: bool = False) -> None:
 
 
 def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False) -> None:
-    from gnc_meta import tables
+    from gnc_meta import layout, tables
 
     built = tables.build(spec, results_dir)
     for t in built:
@@ -260,13 +271,24 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
             rich_table.add_row(row["label"], *(tables.fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
                                *(tables.fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS))
         console.print(rich_table)
-    console.print(f"[dim]within the landing limits (bonus earned):[/] {tables.within_limits(built[0])}",
-                  highlight=False)
-    heights = tables.touchdown_heights(built[0])
-    if heights:
-        console.print(f"[dim]touchdown height above the shape model (m), mean / σ / min / max:[/] {heights}",
+    for t in built:
+        if t.quantity != "position":
+            continue
+        mode = tables.MODE_NOTE[t.mode]
+        if not t.frame["episodes"].notna().any():
+            flag = " --test-noise" if t.mode == "noise" else ""
+            console.print(f"[dim]nothing tested{mode} yet: gnc-meta evaluate {spec.name}{flag}"
+                          f"{escape(layout.dir_option(results_dir))}[/]", highlight=False)
+            continue
+        console.print(f"[dim]within the landing limits (bonus earned){mode}:[/] {tables.within_limits(t)}",
                       highlight=False)
-    for note in tables.not_landed_notes(built[0]) + tables.gru_init_notes(built[0], spec, results_dir):
+        heights = tables.touchdown_heights(t)
+        if heights:
+            console.print(f"[dim]touchdown height above the shape model (m), mean / σ / min / max{mode}:[/] "
+                          f"{heights}", highlight=False)
+        for note in tables.not_landed_notes(t):
+            console.print(f"[yellow]note[/] {note}{mode}", highlight=False)
+    for note in tables.gru_init_notes(built[0], spec, results_dir):
         console.print(f"[yellow]note[/] {note}", highlight=False)
     if latex:
         console.print(tables.to_latex(spec, built), markup=False, highlight=False)
@@ -378,17 +400,19 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     return result
 
 
-def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controller=None, train_seed: int = 0):
+def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controller=None, train_seed: int = 0,
+                test_noise: bool = False):
     """Test one trained seed of a row (`seed`: the test episodes; `train_seed`: which policy)."""
     from gnc_meta import stages
     from gnc_meta.controllers import load_controller
 
     controller = controller or load_controller(spec, pid, results_dir, train_seed)
     with _progress() as bar:
-        name = pid.name + (f" (training seed {train_seed})" if train_seed else "")
+        name = pid.name + (f" (training seed {train_seed})" if train_seed else "") + (
+            " with exploration noise" if test_noise else "")
         task = bar.add_task(f"{spec.name} {name}", total=episodes)
         result = stages.evaluate_row(spec, pid, episodes, seed, results_dir, controller, train_seed,
-                                     on_step=lambda k: bar.advance(task, k))
+                                     on_step=lambda k: bar.advance(task, k), test_noise=test_noise)
     s = result.summary
     console.print(
         f"  |r_f| {s['position_m']['mean']:.2f}/{s['position_m']['sigma']:.2f}/{s['position_m']['max']:.2f} m  "

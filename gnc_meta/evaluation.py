@@ -70,6 +70,25 @@ def checked_action(controller: Controller, action: torch.Tensor) -> torch.Tensor
     return action
 
 
+TEST_NOISE_SEED_OFFSET = 1_000_003
+"""The exploration noise of a test with noise is seeded with the test seed plus this (training's
+action noise takes the same offset from its seed), apart from the episodes' own draws."""
+
+
+class NoTestNoise(UserError, ValueError):
+    pass
+
+
+def with_test_noise(controller: Controller, seed: int) -> Controller:
+    """`controller` acting with its trained exploration noise on the test episodes of `seed`;
+    only a learned policy has one (DR/DV and outside agents are refused)."""
+    noisy = getattr(controller, "with_test_noise", None)
+    if noisy is None:
+        raise NoTestNoise(f"{controller.name} has no exploration noise to test with; --test-noise applies to "
+                          "gnc-meta's learned policies (mlp, gru<T>)")
+    return noisy(seed + TEST_NOISE_SEED_OFFSET)
+
+
 @dataclass
 class Evaluation:
     episodes: pd.DataFrame  # one row per episode

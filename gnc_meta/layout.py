@@ -3,12 +3,16 @@
     RESULTS_DIR/<experiment>/table.csv, table.tex, table_manifest.json, table_seeds.csv
     RESULTS_DIR/<experiment>/<policy>/            training seed 0 (the table's row)
     RESULTS_DIR/<experiment>/<policy>/seed<N>/    training seed N >= 1, the same files
+    .../<policy>[/seed<N>]/test-noise/            the same test with the policy's exploration noise
     RESULTS_DIR/<experiment>/drdv/tuning.json     DR/DV's tuned nominal gravity (asteroid)
     RESULTS_DIR/report/index.html, index.md       the report of every experiment (gnc-meta report)
 
 A row's directory holds what its stages wrote: training (policy.pt, checkpoint.pt,
 learning_curve.csv, train_manifest.json), evaluation (episodes.csv.gz, summary.json,
-manifest.json) and plots (learning_curve.png, trajectories.png).
+manifest.json) and plots (learning_curve.png, trajectories.png). The test with exploration
+noise (`evaluate --test-noise`) writes the same three evaluation files one level down, in
+test-noise/: the same names, so every reader of an evaluation reads either, and the
+deterministic test, the table's row, is never overwritten.
 
 Seed 0 keeps the top-level directory so that every result committed before seeds
 existed is seed 0 where it stands; the other seeds sit inside their row, so a
@@ -58,6 +62,7 @@ REPORT_DIR = "report"
 REPORT_HTML_FILE = "index.html"
 REPORT_MARKDOWN_FILE = "index.md"
 
+TEST_NOISE_DIR = "test-noise"  # evaluate --test-noise, inside a seed directory (test_dir)
 SEED_PREFIX = "seed"
 _SEED_DIR = re.compile(rf"{SEED_PREFIX}([1-9][0-9]*)")
 
@@ -74,6 +79,13 @@ def seed_dir(results_dir: Path, experiment: str, policy: str, seed: int = 0) -> 
     """The directory of one training seed of a row."""
     row = row_dir(results_dir, experiment, policy)
     return row if seed == 0 else row / f"{SEED_PREFIX}{seed}"
+
+
+def test_dir(results_dir: Path, experiment: str, policy: str, seed: int = 0, noise: bool = False) -> Path:
+    """Where the evaluation of one training seed goes: its seed directory (the deterministic
+    test), or TEST_NOISE_DIR inside it (the test with the policy's exploration noise)."""
+    row = seed_dir(results_dir, experiment, policy, seed)
+    return row / TEST_NOISE_DIR if noise else row
 
 
 def table_path(results_dir: Path, experiment: str, filename: str) -> Path:

@@ -278,10 +278,8 @@ def _check_table(step: Step, results_dir: Path) -> tuple[str, str]:
         saved = json.loads(path.read_text())
     except (OSError, ValueError):
         return "redo", "unreadable table manifest"
-    current = {}
-    for name in tables.evaluated_policies(results_dir, step.experiment):
-        summary = layout.row_dir(results_dir, step.experiment, name) / layout.SUMMARY_FILE
-        current[name] = io.sha256(summary.read_bytes())
+    current = {key: io.sha256(summary.read_bytes())
+               for key, summary in tables.table_sources(results_dir, step.experiment).items()}
     if {k: v.get("sha256") for k, v in saved.get("rows", {}).items()} != current:
         return "redo", "rows changed since the table was written"
     for name, digest in saved.get("files", {}).items():

@@ -40,14 +40,22 @@ def train_row(spec: ExperimentSpec, policy: PolicyId, seed: int, results_dir: Pa
 
 def evaluate_row(spec: ExperimentSpec, policy: PolicyId, episodes: int, seed: int, results_dir: Path,
                  controller: Controller | None = None, train_seed: int = 0,
-                 on_step: Callable[[int], None] | None = None, extra: dict | None = None) -> evaluation.Evaluation:
+                 on_step: Callable[[int], None] | None = None, extra: dict | None = None,
+                 test_noise: bool = False) -> evaluation.Evaluation:
     """Test one trained seed of a row (`seed`: the test episodes; `train_seed`: which policy)
-    and write episodes.csv.gz, summary.json and manifest.json to its seed directory."""
+    and write episodes.csv.gz, summary.json and manifest.json to its seed directory; with
+    `test_noise`, act with the policy's exploration noise (evaluation.TEST_NOISE_SEED_OFFSET)
+    and write them to its test-noise/ directory (layout.test_dir)."""
     from gnc_meta.controllers import load_controller, policy_path
 
     controller = controller or load_controller(spec, policy, results_dir, train_seed)
+    if test_noise:
+        controller = evaluation.with_test_noise(controller, seed)
     result = evaluation.evaluate(spec.sim, controller, episodes, seed, on_step=on_step)
+    if test_noise:  # a deterministic summary stays as it always was: no key means deterministic
+        result.summary["test_mode"] = "noise"
     config = {"experiment": spec.name, "policy": policy.name, "episodes": episodes, "seed": seed, **(extra or {}),
+              "test_mode": "noise" if test_noise else "deterministic",
               "sim": io.to_jsonable(spec.sim), "controller": io.to_jsonable(getattr(controller, "config", None))}
     if policy.learned:
         path = policy_path(results_dir, spec.name, policy, train_seed)
@@ -55,7 +63,7 @@ def evaluate_row(spec: ExperimentSpec, policy: PolicyId, episodes: int, seed: in
         config["policy_file"] = {"path": str(path), "sha256": io.sha256(path.read_bytes())}
     elif getattr(controller, "source", None):  # an external agent (gnc_meta.guidance.external)
         config["policy_file"] = controller.source
-    evaluation.save(result, layout.seed_dir(results_dir, spec.name, policy.name, train_seed), config)
+    evaluation.save(result, layout.test_dir(results_dir, spec.name, policy.name, train_seed, test_noise), config)
     return result
 
 
@@ -80,10 +88,8 @@ def write_tables(spec: ExperimentSpec, results_dir: Path) -> list[Path]:
     built = tables.build(spec, results_dir)
     files = {layout.TABLE_CSV_FILE: tables.to_csv_text(built).encode(),
              layout.TABLE_TEX_FILE: tables.to_latex(spec, built).encode()}
-    sources = {}
-    for name in tables.evaluated_policies(results_dir, spec.name):
-        summary = layout.row_dir(results_dir, spec.name, name) / layout.SUMMARY_FILE
-        sources[name] = {"path": str(summary), "sha256": io.sha256(summary.read_bytes())}
+    sources = {key: {"path": str(summary), "sha256": io.sha256(summary.read_bytes())}
+               for key, summary in tables.table_sources(results_dir, spec.name).items()}
     manifest = io.manifest("table", {"experiment": spec.name, "rows": sources}, {}, files)
     out = io.ensure_dir(layout.experiment_dir(results_dir, spec.name))
     with io.dir_lock(out):

@@ -49,21 +49,55 @@ class Table:
     unit: str
     decimals: int
     frame: pd.DataFrame  # rows: policies; columns: label, ours_*, paper_*, episodes
+    mode: str = "deterministic"  # the test mode of our numbers (TEST_MODES)
 
 
-def evaluated_policies(results_dir: Path, experiment: str) -> list[str]:
-    """Names of the policies with a saved evaluation of `experiment`."""
-    return policy_names(layout.rows_with(results_dir, experiment, layout.SUMMARY_FILE))
+TEST_MODES = ("deterministic", "noise")
+"""The paper's test acts with the policy's mean ("deterministic", REFERENCE); "noise" with its
+trained exploration noise (`gnc-meta evaluate --test-noise`, layout.test_dir)."""
+MODE_NOTE = {"deterministic": "", "noise": " (tested with the policy's exploration noise)"}
+
+
+def evaluated_policies(results_dir: Path, experiment: str, noise: bool = False) -> list[str]:
+    """Names of the policies with a saved evaluation of `experiment` (with `noise`: with a saved
+    test with exploration noise)."""
+    filename = f"{layout.TEST_NOISE_DIR}/{layout.SUMMARY_FILE}" if noise else layout.SUMMARY_FILE
+    return policy_names(layout.rows_with(results_dir, experiment, filename))
+
+
+def test_modes(spec: ExperimentSpec, results_dir: Path) -> tuple[str, ...]:
+    """The test modes the tables show: the deterministic test, and the test with exploration noise
+    where the experiment reports it (ExperimentSpec.test_modes) or one has been evaluated."""
+    noise = "noise" in spec.test_modes or bool(evaluated_policies(results_dir, spec.name, noise=True))
+    return TEST_MODES if noise else TEST_MODES[:1]
+
+
+def table_sources(results_dir: Path, experiment: str) -> dict[str, Path]:
+    """The summaries the tables are built from: the row's name for the deterministic test,
+    NAME/test-noise for the test with noise (the table manifest's keys)."""
+    sources = {name: layout.row_dir(results_dir, experiment, name) / layout.SUMMARY_FILE
+               for name in evaluated_policies(results_dir, experiment)}
+    for name in evaluated_policies(results_dir, experiment, noise=True):
+        sources[f"{name}/{layout.TEST_NOISE_DIR}"] = (layout.test_dir(results_dir, experiment, name, noise=True)
+                                                      / layout.SUMMARY_FILE)
+    return sources
 
 
 def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
-    ours = evaluated_policies(results_dir, spec.name)
-    if not ours:
+    """The position and velocity tables of each test mode (test_modes), deterministic first."""
+    if not evaluated_policies(results_dir, spec.name) and not evaluated_policies(results_dir, spec.name, True):
         raise NothingEvaluated(
             f"nothing evaluated for {spec.name} in {results_dir}; run: gnc-meta evaluate {spec.name}"
             + layout.dir_option(results_dir))
+    return [t for mode in test_modes(spec, results_dir) for t in _build_mode(spec, results_dir, mode)]
+
+
+def _build_mode(spec: ExperimentSpec, results_dir: Path, mode: str) -> list[Table]:
+    noise = mode == "noise"
+    ours = evaluated_policies(results_dir, spec.name, noise)
     paper = spec.paper
-    names = sorted(set(ours) | set(paper.position_m if paper else ()), key=sort_key)
+    paper_rows = [n for n in (paper.position_m if paper else ()) if parse_policy(n).learned or not noise]
+    names = sorted(set(ours) | set(paper_rows), key=sort_key)
     unit = paper.velocity_unit if paper else "m/s"
     tables = []
     for quantity, key, scale, caption_default in (
@@ -71,7 +105,7 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
             ("velocity", "velocity_mps", VELOCITY_SCALE[unit], f"{spec.name}: Norm of Terminal Velocity ({unit})")):
         rows = []
         for name in names:
-            summary = load_summary(layout.row_dir(results_dir, spec.name, name))
+            summary = load_summary(layout.test_dir(results_dir, spec.name, name, noise=noise))
             label = (paper.labels.get(name) if paper else None) or parse_policy(name).label
             row = {"policy": name, "label": label,
                    "episodes": summary["episodes"] if summary else None}
@@ -95,8 +129,8 @@ def build(spec: ExperimentSpec, results_dir: Path) -> list[Table]:
         if paper:
             caption = paper.position_caption if quantity == "position" else paper.velocity_caption
         decimals = 1 if quantity == "position" or unit == "cm/s" else 2
-        tables.append(Table(quantity, caption, "m" if quantity == "position" else unit, decimals,
-                            pd.DataFrame(rows).set_index("policy")))
+        tables.append(Table(quantity, caption + MODE_NOTE[mode], "m" if quantity == "position" else unit, decimals,
+                            pd.DataFrame(rows).set_index("policy"), mode))
     return tables
 
 
@@ -268,8 +302,9 @@ def to_latex(spec: ExperimentSpec, tables: list[Table]) -> str:
     out = [f"% gnc-meta: {spec.name}; written by `gnc-meta table {spec.name} --latex`",
            "% requires \\usepackage{booktabs}"]
     for t in tables:
+        suffix = "" if t.mode == TEST_MODES[0] else f"-{t.mode}"
         out += ["\\begin{table}[h]", "\\centering", f"\\caption{{{t.caption}}}",
-                f"\\label{{tab:gnc-meta-{spec.name}-{t.quantity}}}",
+                f"\\label{{tab:gnc-meta-{spec.name}-{t.quantity}{suffix}}}",
                 "\\begin{tabular}{l rrr rrr}", "\\toprule",
                 " & \\multicolumn{3}{c}{gnc-meta} & \\multicolumn{3}{c}{paper} \\\\",
                 "\\cmidrule(lr){2-4} \\cmidrule(lr){5-7}",
@@ -285,11 +320,15 @@ def to_latex(spec: ExperimentSpec, tables: list[Table]) -> str:
 
 
 def to_csv_frame(tables: list[Table]) -> pd.DataFrame:
+    """One row per (quantity, policy); with more than one test mode, a leading `test` column."""
+    modes = len({t.mode for t in tables}) > 1
     parts = []
     for t in tables:
         frame = t.frame.reset_index()
         frame.insert(0, "unit", t.unit)
         frame.insert(0, "quantity", t.quantity)
+        if modes:
+            frame.insert(0, "test", t.mode)
         parts.append(frame)
     return pd.concat(parts, ignore_index=True)
 

@@ -41,7 +41,7 @@ def main() -> None:
     args = parser.parse_args()
     for name in args.experiments:
         spec = experiments.get_variant(name)
-        position, velocity = tables.build(spec, args.results_dir)
+        position, velocity = tables.build(spec, args.results_dir)[:2]  # the deterministic test
         print(f"{spec.name}:\n")
         print(f"| policy | \\|r_f\\| (m) | paper | \\|v_f\\| ({velocity.unit}) | paper | within limits |")
         print("|---|---|---|---|---|---|")

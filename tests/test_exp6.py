@@ -274,6 +274,90 @@ def test_tiny_exp6_training_and_evaluation(tiny_exp6):
     assert "312.3" in table.output  # the paper's RL max velocity, cm/s
 
 
+def test_tiny_exp6_trains_the_privileged_gru_critic(tiny_exp6):
+    """The exp6 MLP row trains a GRU critic on [v - v_targ, t_go] with its own scaler (REFERENCE);
+    policy.pt holds the policy alone, and its contract records the critic in the training identity."""
+    from gnc_meta.guidance.networks import load_tensors
+
+    row = tiny_exp6 / "exp6" / "mlp"
+    ckpt = load_tensors(row / "checkpoint.pt")
+    assert ckpt["ppo"]["value"]["trunk.l1.weight"].shape == (40, 4)
+    assert "trunk.l2.weight_hh_l0" in ckpt["ppo"]["value"] and int(ckpt["ppo"]["critic_scaler"]["count"]) > 0
+    policy = load_tensors(row / "policy.pt")
+    assert policy["policy"]["trunk.l1.weight"].shape == (100, 10) and "critic_scaler" not in policy
+    assert (policy["training"]["train"]["critic_input"], policy["training"]["train"]["critic_recurrent"]) == (
+        "shaping", True)
+
+
+def _episodes(directory):
+    return pd.read_csv(stdio.BytesIO(gzip.decompress((directory / "episodes.csv.gz").read_bytes())))
+
+
+def test_test_noise_acts_with_the_trained_noise_on_the_same_episodes(tiny_exp6):
+    """`evaluate --test-noise` writes to test-noise/ and leaves the deterministic row as it was;
+    the same initial conditions, other touchdowns, the same numbers on a rerun; the manifest and
+    summary say which test it was; the table shows both modes, in --csv and --latex too."""
+    results, row = tiny_exp6, tiny_exp6 / "exp6" / "mlp"
+    assert invoke("evaluate", "exp6", "-p", "mlp", "-n", 12, "--results-dir", results).exit_code == 0
+    deterministic = {name: (row / name).read_bytes() for name in ("summary.json", "episodes.csv.gz")}
+    out = invoke("evaluate", "exp6", "-p", "mlp", "-n", 12, "--test-noise", "--results-dir", results)
+    assert out.exit_code == 0, out.output
+    noisy = row / "test-noise"
+    assert {name: (row / name).read_bytes() for name in deterministic} == deterministic
+    summary = json.loads((noisy / "summary.json").read_text())
+    manifest = json.loads((noisy / "manifest.json").read_text())
+    assert summary["test_mode"] == "noise" and manifest["test_mode"] == "noise"
+    assert manifest["controller"]["noise_seed"] == 0 + 1_000_003
+    assert "test_mode" not in json.loads(deterministic["summary.json"])
+    a, b = _episodes(row), _episodes(noisy)
+    draws = ["r0_x", "r0_y", "r0_z", "v0_x", "mass0_kg", "omega_x"]
+    assert set(draws) <= set(a.columns) and a[draws].equals(b[draws])
+    assert not a["r_f_norm_m"].equals(b["r_f_norm_m"])
+    first = (noisy / "episodes.csv.gz").read_bytes()
+    assert invoke("evaluate", "exp6", "-p", "mlp", "-n", 12, "--test-noise", "--results-dir", results).exit_code == 0
+    assert (noisy / "episodes.csv.gz").read_bytes() == first  # seeded: reproducible
+
+    table = invoke("table", "exp6", "--csv", "--latex", "--results-dir", results)
+    assert table.exit_code == 0, table.output
+    assert "tested with the policy's exploration noise" in table.output
+    assert "tab:gnc-meta-exp6-position-noise" in table.output
+    frame = pd.read_csv(results / "exp6" / "table.csv")
+    mlp = frame[frame["policy"] == "mlp"].set_index(["test", "quantity"])
+    assert mlp.loc[("noise", "position"), "ours_mean"] == pytest.approx(summary["position_m"]["mean"], rel=1e-5)
+    assert mlp.loc[("deterministic", "position"), "ours_mean"] == pytest.approx(
+        json.loads(deterministic["summary.json"])["position_m"]["mean"], rel=1e-5)
+    assert set(frame["test"]) == {"deterministic", "noise"} and "drdv" not in set(frame["policy"])
+    rows = json.loads((results / "exp6" / "table_manifest.json").read_text())["rows"]
+    assert set(rows) == {"mlp", "mlp/test-noise"}
+
+
+def test_learned_policy_test_noise_is_its_trained_gaussian():
+    from gnc_meta.guidance.catalog import PolicyId
+    from gnc_meta.guidance.networks import LearnedPolicy, ObsScaler, PolicyNet
+    from gnc_meta.sim.lander import Observation
+
+    torch.manual_seed(0)
+    net = PolicyNet(4, 3, recurrent=False)
+    with torch.no_grad():
+        net.log_var.copy_(torch.log(torch.tensor([0.01, 0.04, 0.09])))
+    policy = LearnedPolicy(net, ObsScaler(4), PolicyId("mlp", None))
+    obs = Observation(torch.randn(20_000, 4, dtype=F64), *([None] * 3))
+    mean, _ = policy.act(obs, None)
+    noisy = [policy.with_test_noise(7).act(obs, None)[0] for _ in range(2)]
+    assert torch.equal(noisy[0], noisy[1])  # the same seed, the same draws
+    assert torch.allclose((noisy[0] - mean).std(0), torch.tensor([0.1, 0.2, 0.3], dtype=F64), rtol=0.03)
+    assert torch.equal(policy.act(obs, None)[0], mean)  # the policy itself stays deterministic
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["exp5", "-p", "drdv"], "DR/DV"),
+    (["exp6", "--policy-file", "agent.zip"], "--policy-file"),
+])
+def test_test_noise_refuses_controllers_without_noise(tmp_path, args, needle):
+    assert_user_error(invoke("evaluate", *args, "--test-noise", "--results-dir", tmp_path), "--test-noise", needle)
+    assert not any(tmp_path.iterdir())
+
+
 def test_a_policy_trained_on_another_shape_is_refused(tiny_exp6, monkeypatch):
     from gnc_meta.experiments.exp6 import lidar
 

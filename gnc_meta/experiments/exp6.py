@@ -49,14 +49,16 @@ EXP6_SIM = replace(
     observation=lidar(BENNU_SPC),
 )
 
-# REFERENCE (Exp6 critic; the paper is silent): in every exp6 row, the MLP's too, the authors'
-# value function is a GRU on the ground-truth shaping features [v - v_targ, t_go], not the LIDAR.
-PRIVILEGED_CRITIC = {"critic_input": "shaping", "critic_recurrent": True}
+# Where the paper is silent (REFERENCE, exp6), for every exp6 experiment: in every row, the MLP's
+# too, the authors' value function is a GRU on the ground-truth shaping features [v - v_targ, t_go],
+# not the LIDAR; the paper does not say whether its test used the mean action, and the authors'
+# notebooks test both ways, so the tables report both.
+EXP6_SILENT = {"critic_input": "shaping", "critic_recurrent": True, "test_modes": ("deterministic", "noise")}
 
 EXP6 = ExperimentSpec(
     name="exp6",
     options=("rotation", "srp"),  # beyond the paper: the authors trained with both off (REFERENCE)
-    **PRIVILEGED_CRITIC,
+    **EXP6_SILENT,
     description="Asteroid landing from five Doppler LIDAR beams over the Bennu SPC v20 shape model (12.58 m)",
     sim=EXP6_SIM,
     policies=("mlp", "gru1", "gru20", "gru60"),
@@ -79,5 +81,5 @@ EXP6_RADAR = ExperimentSpec(
     policies=("gru60",),
     reproduces="none (beyond the paper: exp6's GRU-60 on a coarser shape model)",
     train_episodes=60_000,
-    **PRIVILEGED_CRITIC,
+    **EXP6_SILENT,
 )

@@ -142,7 +142,8 @@ class ValueNet(nn.Module):
 
 
 class LearnedPolicy(Controller):
-    """A trained policy behind the controller interface: deterministic mean action."""
+    """A trained policy behind the controller interface: the deterministic mean action (the
+    paper's test), or with `with_test_noise` the Gaussian it was trained with."""
 
     def __init__(self, policy: PolicyNet, scaler: ObsScaler, policy_id: PolicyId,
                  contract: PolicyContract | None = None):
@@ -150,6 +151,16 @@ class LearnedPolicy(Controller):
         self.contract = contract or PolicyContract(policy_id.name, None, None, None)
         self.name = policy_id.name
         self.config = {"policy": policy_id.name}
+        self.noise: torch.Generator | None = None  # None: the mean action
+
+    def with_test_noise(self, seed: int) -> "LearnedPolicy":
+        """The same policy acting as in training: mean + exp(log_var / 2) * N(0, 1), the noise
+        drawn on the CPU from a generator of its own seeded with `seed` (reproducible on any
+        device; the episodes' draws are untouched, so the test episodes stay the same)."""
+        noisy = LearnedPolicy(self.policy, self.scaler, self.policy_id, self.contract)
+        noisy.noise = torch.Generator().manual_seed(seed)
+        noisy.config = {**self.config, "test": "noise", "noise_seed": seed}
+        return noisy
 
     def initial_state(self, n: int):
         if not self.policy.trunk.recurrent:
@@ -160,7 +171,11 @@ class LearnedPolicy(Controller):
         x = self.scaler(obs.vector).unsqueeze(1)  # (N, 1, obs_dim)
         with torch.no_grad():
             mean, state = self.policy(x, state)
-        return mean.squeeze(1).double(), state
+            action = mean.squeeze(1)
+            if self.noise is not None:  # as ppo.policy_step draws it in training
+                std = (0.5 * self.policy.log_var).exp()
+                action = action + std * torch.randn(action.shape, generator=self.noise).to(action.device)
+        return action.double(), state
 
 
 def save_policy(path: Path, policy: PolicyNet, scaler: ObsScaler, policy_id: PolicyId,
