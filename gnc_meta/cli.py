@@ -503,7 +503,9 @@ def _register_run(spec):
               "episodes": (TRAIN_EPISODES, Optional[int]), "seed": (SEED, int), "resume": (RESUME, bool),
               "restart": (RESTART, bool), "threads": (THREADS, int), "eval_episodes": (EVAL_EPISODES, int),
               "results_dir": (RESULTS_DIR, Path)}
-    shared |= {key: (typer.Option(None, "--" + key.replace("_", "-"), help=SIM_OPTIONS[key].help), Optional[float])
+    # A range (LOW..HIGH) or a choice arrives as text; variant() parses and checks it.
+    shared |= {key: (typer.Option(None, "--" + key.replace("_", "-"), help=SIM_OPTIONS[key].help),
+                     Optional[float] if SIM_OPTIONS[key].kind == "number" else Optional[str])
                for key in spec.options}
     command.__signature__ = inspect.Signature([
         inspect.Parameter(key, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)

@@ -343,11 +343,31 @@ def run_options():
 
 # Every value must be refused: a valid one would start a whole `run`.
 def bad_values(key: str) -> list[str]:
-    """Values outside the option's own range (SimOption low/high)."""
+    """Values outside the option's own range (SimOption low/high); for a range option each end
+    alone, a reversed range and a single number; for a choice, words it does not know."""
     option = SIM_OPTIONS[key]
+    if option.kind == "choice":
+        return ["nan", "1", "", "x" + option.choices[0]]
     below = [f"{option.low - 0.5:g}"] + ([] if option.low_inclusive else [f"{option.low:g}"])
     above = [f"{option.high + 0.5:g}"] if option.high != float("inf") else []
-    return ["nan", "inf", "-inf", "-1"] + below + above
+    numbers = ["nan", "inf", "-inf", "-1"] + below + above
+    if option.kind == "range":
+        good = f"{option.low + 1:g}"
+        return [f"{v}..{good}" for v in numbers] + [f"{good}..{v}" for v in numbers] + [good, f"{good}..{option.low + 0.5:g}"]
+    return numbers
+
+
+def good_value(key: str):
+    """A valid value of an option that is none of the experiments' own."""
+    option = SIM_OPTIONS[key]
+    if option.kind == "choice":
+        return option.choices[-1]
+    if option.kind == "range":
+        return (2.0, 3.0)
+    return 3.0 if key != "failure_prob" else 0.25
+
+
+NOT_A_VALUE = {"number": "number", "range": "LOW..HIGH", "choice": "one of"}  # what `@key=abc` is told
 
 
 BAD_VALUES = {key: bad_values(key) for key in SIM_OPTIONS}
@@ -363,11 +383,12 @@ def test_run_physics_options_are_range_checked(tmp_path, command, key):
 
 @pytest.mark.parametrize("key", list(SIM_OPTIONS))
 def test_variants_are_range_checked(tmp_path, key):
-    spec = next(s for s in experiments.REGISTRY.values() if key in s.options and s.drdv is not None)
+    spec = next(s for s in experiments.REGISTRY.values() if key in s.options)
     for value in BAD_VALUES[key]:
         name = f"{spec.name}@{key}={value}"
-        assert_user_error(invoke("evaluate", name, "-p", "drdv", "-n", 5, "--results-dir", tmp_path), key)
-    assert_user_error(invoke("evaluate", f"{spec.name}@{key}=abc", "--results-dir", tmp_path), "number")
+        assert_user_error(invoke("evaluate", name, "-p", "mlp", "-n", 5, "--results-dir", tmp_path), key)
+    assert_user_error(invoke("evaluate", f"{spec.name}@{key}=abc", "--results-dir", tmp_path),
+                      NOT_A_VALUE[SIM_OPTIONS[key].kind])
     assert not any(tmp_path.iterdir())
 
 
@@ -377,7 +398,7 @@ def test_a_variant_gives_each_option_once(tmp_path):
 
     spec = next(s for s in experiments.REGISTRY.values() if s.options)
     key = next(iter(spec.options))
-    once = variant(spec, **{key: 3.0 if key != "failure_prob" else 0.25}).name  # a valid value, as in the round trip
+    once = variant(spec, **{key: good_value(key)}).name  # a valid value, as in the round trip
     experiments.get_variant(once)
     assert_user_error(invoke("table", f"{once},{once.partition('@')[2]}", "--results-dir", tmp_path), "twice")
 
@@ -395,9 +416,9 @@ def test_variant_names_round_trip(key):
     from gnc_meta.experiments.variants import variant
 
     spec = next(s for s in experiments.REGISTRY.values() if key in s.options)
-    value = 3.0 if key != "failure_prob" else 0.25  # none is an experiment's own value
+    value = good_value(key)  # none is an experiment's own value
     changed = variant(spec, **{key: value})
-    assert changed.name == f"{spec.name}@{key}={value:g}"
+    assert changed.name == f"{spec.name}@{key}={SIM_OPTIONS[key].text(value)}"
     back = experiments.get_variant(changed.name)
     assert back.sim == changed.sim and back.training_sim == changed.training_sim and back.sim != spec.sim
 

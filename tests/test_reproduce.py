@@ -159,13 +159,17 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
 
 def test_committed_results_are_up_to_date():
     """A fresh clone's results: the steps of every committed table row are done (nothing
-    would retrain or re-evaluate), so the code still accepts what produced them. The one
-    exception is named: GRU rows still trained with the per-gate weight init, before the
-    authors' stacked draw became the default, which reproduce retrains; their only difference
-    must be that init."""
+    would retrain or re-evaluate), so the code still accepts what produced them. Two exceptions
+    are named, and their only difference must be the one named: GRU rows still trained with the
+    per-gate weight init, before the authors' stacked draw became the default; and the exp6 rows
+    trained before their critic became the authors' privileged GRU (issue 34), which await
+    that retraining (with the per-gate init too, for their GRU rows). Reproduce retrains both."""
     from gnc_meta import tables
 
-    legacy = "trained with another configuration (gru_init: per_gate -> stacked)"
+    another = "trained with another configuration ({})"
+    per_gate, critic = "gru_init: per_gate -> stacked", "critic_input: observation -> shaping; critic_recurrent: None -> True"
+    legacy = another.format(per_gate)
+    awaiting_critic = {another.format(critic), another.format(f"{critic}; {per_gate}")}
     results = Path(__file__).resolve().parent.parent / "results"
     stale, checked = [], 0
     for spec in experiments.REGISTRY.values():
@@ -173,9 +177,10 @@ def test_committed_results_are_up_to_date():
         if not rows or not (results / spec.name / layout.TABLE_MANIFEST_FILE).exists():
             continue
         planned = plan.plan([spec.name], [0], results, policies=rows)
-        old_init = {p.step.policy for p in planned if p.step.kind == "train" and p.reason == legacy}
+        named = {legacy} | (awaiting_critic if spec.name in ("exp6", "exp6-radar") else set())
+        retrain = {p.step.policy for p in planned if p.step.kind == "train" and p.reason in named}
         stale += [f"{p.step.id}: {p.reason}" for p in planned if p.todo and p.step.kind != "table"
-                  and not (p.step.policy in old_init and p.reason in (legacy, "after train"))]
+                  and not (p.step.policy in retrain and p.reason in named | {"after train"})]
         checked += len(planned)
     assert checked and not stale, stale
 

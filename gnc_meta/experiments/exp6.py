@@ -21,6 +21,7 @@ from dataclasses import replace
 
 from gnc_meta.experiments.asteroid import ASTEROID_SIM
 from gnc_meta.experiments.base import ExperimentSpec, paper_tables
+from gnc_meta.experiments.variants import variant
 from gnc_meta.sim.surfaces import MeshSurface
 from gnc_meta.sim.sensors import LIDAR_FIVE, AltimeterSpec, PointingLaw
 from gnc_meta.sim.spec import box
@@ -55,9 +56,28 @@ EXP6_SIM = replace(
 # notebooks test both ways, so the tables report both.
 EXP6_SILENT = {"critic_input": "shaping", "critic_recurrent": True, "test_modes": ("deterministic", "noise")}
 
+# The authors' exp6 training problem where it differs from the paper's (REFERENCE, "exp6 initial
+# conditions", "exp6 Doppler reading", beams, landing plane; inferred from their training logs):
+# each item is an option of exp6 (experiments/variants.py), so `exp6@KEY=VALUE` changes it alone.
+AUTHORS_EXP6 = {
+    "speed": (0.35, 0.5),  # [m/s] about 0.35 to 0.5 (paper: 5 to 10 cm/s)
+    "heading_error_deg": 180.0 / 16,  # aimed within pi/16 of the target (paper: +-45 deg)
+    "polar_max_deg": 180.0 / 8,  # pi/8 (paper: 22.5 deg, the same)
+    "mass": (450.0, 500.0),  # [kg] (paper: the same)
+    "rotation": 0.0,  # rotation, SRP and (apparently) gravity all zero
+    "srp": 0.0,
+    "gravity_scale": 0.0,
+    "shaping_v0": 1.0,  # [m/s] (paper: 0.5)
+    "shaping_tau": 300.0,  # [s] (paper: 250)
+    "isp": 210.0,  # [s] (paper: 225)
+    "doppler": "radial",  # -(r_a . v) / range_k (paper: -d.v along each beam)
+    "beam_offset_deg": 180.0 / 32,  # four beams at pi/32 around the centre beam (paper: 12 deg)
+    "plane_clearance_m": 5.0,  # touchdown plane about 5 m above the model's highest vertex
+}
+
 EXP6 = ExperimentSpec(
     name="exp6",
-    options=("rotation", "srp"),  # beyond the paper: the authors trained with both off (REFERENCE)
+    options=tuple(AUTHORS_EXP6),  # beyond the paper: the authors' choices, one at a time (exp6-authors)
     **EXP6_SILENT,
     description="Asteroid landing from five Doppler LIDAR beams over the Bennu SPC v20 shape model (12.58 m)",
     sim=EXP6_SIM,
@@ -82,4 +102,14 @@ EXP6_RADAR = ExperimentSpec(
     reproduces="none (beyond the paper: exp6's GRU-60 on a coarser shape model)",
     train_episodes=60_000,
     **EXP6_SILENT,
+)
+
+EXP6_AUTHORS = replace(
+    variant(EXP6, **AUTHORS_EXP6),
+    name="exp6-authors",
+    description="exp6 as the authors trained it (REFERENCE): faster starts aimed closer to the target, no rotation, "
+                "SRP or gravity, their shaping, Isp, radial Doppler, beams at pi/32 and landing plane",
+    policies=("mlp", "gru20", "gru60"),
+    reproduces="none (beyond the paper: the authors' exp6 training problem; exp6-authors@KEY=VALUE puts one item back)",
+    paper=None,
 )

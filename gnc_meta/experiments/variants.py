@@ -1,4 +1,5 @@
-"""Variants of an experiment: one physics option changed, named NAME@key=value[,key=value].
+"""Variants of an experiment: one physics option changed, named NAME@key=value[,key=value]
+(a range option's value is LOW..HIGH, a choice's a word: exp6@speed=0.35..0.5,doppler=radial).
 
 `gnc-meta run exp1 --lateral-factor 2.5` trains and tests `exp1@lateral_factor=2.5`, whose
 results live in their own directory, and every command accepts that name back. Each
@@ -10,33 +11,71 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Any, Callable
 
 from gnc_meta.errors import UserError
 from gnc_meta.experiments.base import ExperimentSpec
-from gnc_meta.sim.spec import LanderSpec, box
+from gnc_meta.sim.sensors import DOPPLER_MODELS
+from gnc_meta.sim.spec import AsteroidSpec, LanderSpec, box
 
 
 class BadVariant(UserError, ValueError):
     pass
 
 
+RANGE_SEPARATOR = ".."  # a range option's value: LOW..HIGH (exp6@speed=0.35..0.5)
+
+
 @dataclass(frozen=True)
 class SimOption:
-    """One physics option: how it changes a simulator, its range, and its --help line."""
+    """One physics option: how it changes a simulator, its range, and its --help line.
+    `kind` "number" takes one number; "range" two, LOW..HIGH, each within the bounds, low <= high;
+    "choice" one of `choices`."""
 
-    apply: Callable[[LanderSpec, float], LanderSpec]
+    apply: Callable[[LanderSpec, Any], LanderSpec]
     low: float  # the smallest value allowed
     low_inclusive: bool
     high: float  # the largest value allowed (inclusive; inf: none)
     expected: str  # the range, in words, for the error message
     help: str
+    kind: str = "number"
+    choices: tuple[str, ...] = ()
 
-    def check(self, value: float, name: str) -> float:
-        above = value >= self.low if self.low_inclusive else value > self.low
-        if not (above and value <= self.high and math.isfinite(value)):  # NaN fails every comparison
-            raise BadVariant(f"{name} must be {self.expected}, got {value:g}")
+    def check(self, value, name: str):
+        if self.kind == "choice":
+            if value not in self.choices:
+                raise BadVariant(f"{name} must be one of {', '.join(self.choices)}, got {value!r}")
+            return value
+        numbers = tuple(value) if self.kind == "range" else (value,)
+        for number in numbers:
+            above = number >= self.low if self.low_inclusive else number > self.low
+            if not (above and number <= self.high and math.isfinite(number)):  # NaN fails every comparison
+                raise BadVariant(f"{name} must be {self.expected}, got {self.text(value)}")
+        if self.kind == "range" and (len(numbers) != 2 or numbers[0] > numbers[1]):
+            raise BadVariant(f"{name} must be LOW{RANGE_SEPARATOR}HIGH with LOW <= HIGH, got {self.text(value)}")
         return value
+
+    def parse(self, text: str, name: str):
+        """The checked value written as `text` (in a variant's name, or a --flag)."""
+        if self.kind == "choice":
+            return self.check(text.strip(), name)
+        parts = text.split(RANGE_SEPARATOR) if self.kind == "range" else [text]
+        form = f"two numbers LOW{RANGE_SEPARATOR}HIGH" if self.kind == "range" else "a number"
+        try:
+            numbers = tuple(float(part) for part in parts)
+        except ValueError:
+            numbers = ()
+        if len(numbers) != (2 if self.kind == "range" else 1):
+            raise BadVariant(f"bad value {text!r} for {name}; expected {form}")
+        return self.check(numbers if self.kind == "range" else numbers[0], name)
+
+    def text(self, value) -> str:
+        """`value` as a variant's name writes it."""
+        if self.kind == "choice":
+            return str(value)
+        if self.kind == "range":
+            return RANGE_SEPARATOR.join(f"{v:g}" for v in value)
+        return f"{value:g}"
 
 
 def _with_failure(sim: LanderSpec, **changes) -> LanderSpec:
@@ -60,6 +99,32 @@ def _symmetric(v: float):
     return box(*[(-v, v)] * 3)
 
 
+def _with_initial(sim: LanderSpec, **changes) -> LanderSpec:
+    return replace(sim, initial=replace(sim.initial, **changes))
+
+
+def _with_shaping(sim: LanderSpec, **changes) -> LanderSpec:
+    return replace(sim, shaping=replace(sim.shaping, **changes))
+
+
+def _with_sensor(sim: LanderSpec, **changes) -> LanderSpec:
+    return replace(sim, observation=replace(sim.observation, **changes))
+
+
+def _with_beam_offset(sim: LanderSpec, degrees: float) -> LanderSpec:
+    """Every beam off the boresight at `degrees`; a centre beam stays the centre beam."""
+    beams = sim.observation.beams
+    offsets = tuple(degrees if off else 0.0 for off in beams.off_boresight_deg)
+    return _with_sensor(sim, beams=replace(beams, off_boresight_deg=offsets))
+
+
+def _with_gravity_scale(sim: LanderSpec, scale: float) -> LanderSpec:
+    """The asteroid mass range as `scale` times the paper's (not the spec's, so 1 puts it back)."""
+    paper = AsteroidSpec().mass_kg
+    return _with_asteroid(sim, mass_kg=replace(paper, low=tuple(scale * m for m in paper.low),
+                                               high=tuple(scale * m for m in paper.high)))
+
+
 _DIVISOR = "a finite divisor of the failed thrust, at least 1"  # a failed engine keeps 1 / factor of its thrust
 SIM_OPTIONS: dict[str, SimOption] = {
     "lateral_factor": SimOption(lambda sim, v: _with_failure(sim, lateral_factor=v), 1.0, True, math.inf, _DIVISOR,
@@ -69,7 +134,7 @@ SIM_OPTIONS: dict[str, SimOption] = {
     "failure_prob": SimOption(lambda sim, v: _with_failure(sim, probability=v), 0.0, True, 1.0,
                               "a probability from 0 to 1", "Probability of an engine failure per episode (paper: 0.5)."),
     "isp": SimOption(_with_isp, 0.0, False, math.inf, "a finite positive number",
-                     "Specific impulse in s (paper: 225 / 6 = 37.5)."),
+                     "Specific impulse in s (paper: 225, exp2 225 / 6 = 37.5; the authors: 210, exp2 35)."),
     "bias": SimOption(_with_bias, 0.0, False, math.inf, "a finite positive number",
                       "Half-width of the per-axis bias fractions p_r, p_v (paper: 0.1)."),
     "rotation": SimOption(lambda sim, v: _with_asteroid(sim, rotation_radps=_symmetric(v)), 0.0, True, math.inf,
@@ -78,23 +143,63 @@ SIM_OPTIONS: dict[str, SimOption] = {
     "srp": SimOption(lambda sim, v: _with_asteroid(sim, srp_mps2=_symmetric(v)), 0.0, True, math.inf,
                      "a finite number >= 0", "Half-width of the per-axis solar radiation pressure acceleration in "
                      "m/s^2 (paper: 1e-6; 0: none)."),
+    # The asteroid's initial conditions, shaping, gravity and LIDAR, one option per item of the
+    # authors' exp6 (REFERENCE, the exp6-authors experiment), so that each can be ablated.
+    "speed": SimOption(lambda sim, v: _with_initial(sim, speed_mps=tuple(v)), 0.0, False, math.inf,
+                       "finite positive speeds", "Initial speed range in m/s, LOW..HIGH (paper: 0.05..0.1; the "
+                       "authors' exp6: about 0.35..0.5).", kind="range"),
+    "heading_error_deg": SimOption(lambda sim, v: _with_initial(sim, heading_error_deg=(-v, v)), 0.0, True, 180.0,
+                                   "an angle from 0 to 180", "Half-width of the initial heading error from the line "
+                                   "of sight to the target in deg (paper: 45; the authors' exp6: pi/16 = 11.25)."),
+    "polar_max_deg": SimOption(lambda sim, v: _with_initial(sim, polar_deg=(0.0, v)), 0.0, True, 90.0,
+                               "an angle from 0 to 90", "Largest polar angle of the initial position in deg (paper: "
+                               "45 in exp5, 22.5 in exp6; the authors' exp6: pi/8 = 22.5)."),
+    "mass": SimOption(lambda sim, v: _with_initial(sim, mass_kg=tuple(v)), 0.0, False, math.inf,
+                      "finite positive masses", "Initial lander mass range in kg, LOW..HIGH (paper and the authors' "
+                      "exp6: 450..500).", kind="range"),
+    "gravity_scale": SimOption(_with_gravity_scale, 0.0, True, math.inf, "a finite number >= 0",
+                               "Asteroid mass, hence gravity, as a multiple of the paper's 2e10 to 2e11 kg (paper: 1; "
+                               "the authors' exp6: 0, no gravity)."),
+    "shaping_v0": SimOption(lambda sim, v: _with_shaping(sim, v0_mps=v), 0.0, False, math.inf,
+                            "a finite positive speed", "Speed v_o of the shaping field in m/s (paper: 0.5; the "
+                            "authors: 1.0)."),
+    "shaping_tau": SimOption(lambda sim, v: _with_shaping(sim, tau1_s=v), 0.0, False, math.inf,
+                             "a finite positive time", "Time constant tau of the shaping field in s (paper: 250; "
+                             "the authors: 300)."),
+    "doppler": SimOption(lambda sim, v: _with_sensor(sim, doppler=v), 0.0, True, math.inf, "", "LIDAR Doppler "
+                         "reading: beam, the closing speed along each beam -d.v (paper), or radial, -(r_a . v) / range "
+                         "with r_a from the shape model's centre (the authors' exp6).", kind="choice",
+                         choices=DOPPLER_MODELS),
+    "beam_offset_deg": SimOption(_with_beam_offset, 0.0, False, 90.0, "an angle above 0 and at most 90",
+                                 "Angle of the LIDAR beams around the centre beam in deg (paper: 12; the authors: "
+                                 "pi/32 = 5.625)."),
+    "plane_clearance_m": SimOption(
+        lambda sim, v: _with_sensor(sim, surface=replace(sim.observation.surface, top_clearance_m=v)), 0.0, True,
+        math.inf, "a finite height >= 0", "Height in m of the touchdown plane (through the target) above the shape "
+        "model's highest vertex (default: the model's pole point on the plane; the authors' exp6: about 5)."),
 }
 
 
-def variant(spec: ExperimentSpec, **changes: float | None) -> ExperimentSpec:
+def variant(spec: ExperimentSpec, **changes) -> ExperimentSpec:
     """`spec` with some physics options changed (None: unchanged), named after the changes;
-    each value is range-checked and must be one of the experiment's options."""
-    changed = {k: v for k, v in changes.items() if v is not None}
+    each value (or its text, as a --flag gives it) is checked and must be one of the
+    experiment's options."""
+    changed = {}
+    for key, value in changes.items():
+        if value is None:
+            continue
+        if key not in spec.options:
+            raise BadVariant(f"{spec.name} has no option {key!r}; its options: {', '.join(spec.options) or 'none'}")
+        option, flag = SIM_OPTIONS[key], f"--{key.replace('_', '-')}"
+        changed[key] = option.parse(value, flag) if isinstance(value, str) else option.check(value, flag)
     if not changed:
         return spec
     sims = []
     for sim in (spec.sim, spec.training_sim):
         for key, value in changed.items():
-            if key not in spec.options:
-                raise BadVariant(f"{spec.name} has no option {key!r}; its options: {', '.join(spec.options) or 'none'}")
-            sim = SIM_OPTIONS[key].apply(sim, SIM_OPTIONS[key].check(value, f"--{key.replace('_', '-')}"))
+            sim = SIM_OPTIONS[key].apply(sim, value)
         sims.append(sim)
-    suffix = ",".join(f"{k}={v:g}" for k, v in sorted(changed.items()))
+    suffix = ",".join(f"{k}={SIM_OPTIONS[k].text(v)}" for k, v in sorted(changed.items()))
     return replace(spec, name=f"{spec.name}@{suffix}", sim=sims[0], train_sim=sims[1])
 
 
@@ -113,9 +218,5 @@ def parse(name: str, get: Callable[[str], ExperimentSpec]) -> ExperimentSpec:
                              f"{', '.join(spec.options) or '(none: ' + base + ' has no options)'}")
         if key in values:
             raise BadVariant(f"{key} is given twice in {name!r}; give each option once")
-        try:
-            values[key] = float(value)
-        except ValueError:
-            raise BadVariant(f"bad value {value!r} for {key} in {name!r}; expected a number") from None
-        SIM_OPTIONS[key].check(values[key], f"{key} in {name!r}")
+        values[key] = SIM_OPTIONS[key].parse(value, f"{key} in {name!r}")
     return variant(spec, **values)

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gnc_meta.errors import UserError
-from gnc_meta.sim.spec import LanderSpec
+from gnc_meta.sim.spec import LanderSpec, upgrade_observation_json
 
 
 class PolicyMismatch(UserError, ValueError):
@@ -69,6 +69,7 @@ def check(contract: PolicyContract, experiment: str, sim: LanderSpec, row: str, 
         raise PolicyMismatch(f"policy file {path} was trained on the shape model with sha256 {trained_shape[:12]}..., "
                              f"but {experiment} casts its beams on {shape.get('path')} (sha256 "
                              f"{shape['sha256'][:12]}...); {retrain}")
-    if contract.observation is not None and contract.observation != observation_record(sim):
+    if contract.observation is not None and (upgrade_observation_json(contract.observation)
+                                             != upgrade_observation_json(observation_record(sim))):
         raise PolicyMismatch(f"policy file {path} observes {contract.observation}, but {experiment} gives "
                              f"{observation_record(sim)}; {retrain}")

@@ -116,10 +116,19 @@ def pole_height(vertices: np.ndarray, faces: np.ndarray) -> float:
     return top - float(ranges[0])
 
 
-def placed_vertices(mesh) -> np.ndarray:
-    """Vertices [m] in the target-centred frame: the pole point moved to the origin (module doc)."""
+def placement_height(mesh, top_clearance_m: float | None = None) -> float:
+    """How far the model's origin sits below the target (so below the touchdown plane z = 0):
+    the pole point's height (None, module doc), or the highest vertex's plus `top_clearance_m`
+    (MeshSurface.top_clearance_m, the authors' placement)."""
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    return vertices - np.array([0.0, 0.0, pole_height(vertices, np.asarray(mesh.faces))])
+    if top_clearance_m is None:
+        return pole_height(vertices, np.asarray(mesh.faces))
+    return float(vertices[:, 2].max()) + top_clearance_m
+
+
+def placed_vertices(mesh, top_clearance_m: float | None = None) -> np.ndarray:
+    """Vertices [m] in the target-centred frame, the model lowered by its `placement_height`."""
+    return np.asarray(mesh.vertices, dtype=np.float64) - np.array([0.0, 0.0, placement_height(mesh, top_clearance_m)])
 
 
 _NOTICE = []
@@ -141,9 +150,11 @@ def default_backend() -> str:
 class MeshCaster:
     """Batched exact ray casts against a triangle mesh (a `Surface`)."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, backend: str | None = None):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, backend: str | None = None,
+                 centre: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)  # (V, 3) [m]
         self.faces = np.ascontiguousarray(faces, dtype=np.int64)  # (F, 3)
+        self.centre = centre  # the model's own origin in the vertices' frame (the radial Doppler's r_a)
         self.backend = backend or default_backend()
         if self.backend not in BACKENDS:
             raise ValueError(f"ray-cast backend must be one of {BACKENDS}, got {self.backend!r}")
@@ -239,5 +250,7 @@ def mesh_caster(spec: MeshSurface) -> MeshCaster:
                              "its experiment was built for: restore the file (data/shapes/PROVENANCE.md) or "
                              "update the experiment's MeshSurface and retrain")
         mesh, _ = load_shape(path, spec.units, spec.mean_radius_m)
-        _CASTERS[spec] = MeshCaster(placed_vertices(mesh), np.asarray(mesh.faces))
+        below = placement_height(mesh, spec.top_clearance_m)
+        _CASTERS[spec] = MeshCaster(placed_vertices(mesh, spec.top_clearance_m), np.asarray(mesh.faces),
+                                    centre=(0.0, 0.0, -below))
     return _CASTERS[spec]

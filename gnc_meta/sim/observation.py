@@ -47,6 +47,9 @@ def altimeter(spec: LanderSpec) -> Observer:
     """Beam ranges and Doppler closing speeds on the spec's surface, from the true state."""
     sensor = spec.observation
     surface = make_surface(sensor.surface)
+    if sensor.doppler == "radial" and getattr(surface, "centre", None) is None:
+        raise ValueError(f"the radial Doppler reading needs a surface with a centre (a shape model), "
+                         f"not {type(sensor.surface).__name__}")
 
     def observe(state: LanderState, params: EpisodeParams, nav: NavEstimate) -> torch.Tensor:
         return altimeter_readings(sensor, surface, state.r, state.v)

@@ -115,15 +115,29 @@ class PointingLaw:
 NADIR = PointingLaw("fixed", (0.0, 0.0, -1.0))
 
 
+DOPPLER_MODELS = ("beam", "radial")
+RADIAL_MIN_RANGE_M = 1.0  # ours: the radial reading divides by the range, kept finite at contact
+
+
 @dataclass(frozen=True)
 class AltimeterSpec:
-    """Range + Doppler altimeter beams: observation [ranges (K), closing speeds (K)].
-    A beam that misses reads `max_range_m` and Doppler 0 (REFERENCE, Exp6)."""
+    """Range + Doppler altimeter beams: observation [ranges (K), Doppler readings (K)].
+    A beam that misses reads `max_range_m` and Doppler 0 (REFERENCE, Exp6).
+
+    `doppler`: "beam", the closing speed along each beam -d.v (the paper: "the Doppler closing
+    velocity associated with each beam"); "radial", the authors' exp6 reading -(r_a . v) / range_k
+    with r_a the lander's position from the shape model's centre (the same r_a . v for every beam
+    that hits, divided by that beam's range, floored at RADIAL_MIN_RANGE_M; REFERENCE)."""
 
     beams: BeamPattern = RADAR_FOUR
     pointing: PointingLaw = NADIR
     surface: FlatPlane = FlatPlane()  # exp3 / exp6: a DTM or mesh spec with its path and sha256
     max_range_m: float = 10_000.0
+    doppler: str = "beam"
+
+    def __post_init__(self):
+        if self.doppler not in DOPPLER_MODELS:
+            raise ValueError(f"AltimeterSpec.doppler must be one of {DOPPLER_MODELS}, got {self.doppler!r}")
 
     @property
     def dim(self) -> int:
@@ -131,12 +145,17 @@ class AltimeterSpec:
 
 
 def altimeter_readings(spec: AltimeterSpec, surface, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """[ranges (K) [m], Doppler -d.v (K) [m/s]] (N, 2K) of beams from r with velocity v (N, 3)."""
+    """[ranges (K) [m], Doppler (K) [m/s]] (N, 2K) of beams from r with velocity v (N, 3)."""
     import torch
 
     d = spec.beams.directions(spec.pointing.boresight(r, v))  # (N, K, 3)
     ranges, hit = surface.ray_cast(r, d)
     ranges = torch.where(hit, ranges.clamp(max=spec.max_range_m), torch.full_like(ranges, spec.max_range_m))
-    doppler = torch.where(hit, -(d * v[:, None]).sum(-1), torch.zeros_like(ranges))
+    if spec.doppler == "radial":
+        r_a = r - torch.as_tensor(surface.centre, dtype=r.dtype, device=r.device)  # from the model's centre
+        closing = -(r_a * v).sum(-1, keepdim=True) / ranges.clamp_min(RADIAL_MIN_RANGE_M)
+    else:
+        closing = -(d * v[:, None]).sum(-1)
+    doppler = torch.where(hit, closing, torch.zeros_like(ranges))
     return torch.cat([ranges, doppler], dim=-1)
 

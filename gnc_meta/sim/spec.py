@@ -285,4 +285,18 @@ def upgrade_spec_json(sim: dict) -> dict:
         sim["reward"] = {"glideslope": "velocity", "glideslope_ref_height_m": 2.0, **sim["reward"]}
     if "observe_altitude" in sim:
         sim["observation"] = {"altitude": sim.pop("observe_altitude")}
+    if isinstance(sim.get("observation"), dict):
+        sim["observation"] = upgrade_observation_json(sim["observation"])
     return sim
+
+
+def upgrade_observation_json(observation: dict) -> dict:
+    """An observation spec as JSON from before the altimeter's `doppler` model and the shape
+    model's `top_clearance_m`, in today's fields: it read -d.v over a mesh whose pole point is the target."""
+    observation = dict(observation)
+    if "beams" in observation:  # an AltimeterSpec
+        observation.setdefault("doppler", "beam")
+        surface = observation.get("surface")
+        if isinstance(surface, dict) and "mean_radius_m" in surface:  # a MeshSurface
+            observation["surface"] = {**surface, "top_clearance_m": surface.get("top_clearance_m")}
+    return observation

@@ -74,10 +74,17 @@ class MeshSurface:
     sha256: str  # of the file's bytes, as committed (data/shapes/PROVENANCE.md)
     units: str = "km"  # "km" | "m" | "auto" (the one that gives a radius closest to the stated one)
     mean_radius_m: float = 245.0  # stated mean vertex radius [m] (Bennu: 244.9 m, SPC v20)
+    # Where the mesh sits (gnc_meta.sim.mesh): None, its pole point on the target (the touchdown
+    # plane z = 0 touches the surface there); a height, the plane that far above its highest vertex
+    # (the authors' exp6: about 5 m, so that ranges never fall below it; REFERENCE).
+    top_clearance_m: float | None = None
 
     def __post_init__(self):
         if self.units not in (*UNIT_SCALES, "auto"):
             raise ValueError(f"MeshSurface.units must be 'km', 'm' or 'auto', got {self.units!r}")
+        if self.top_clearance_m is not None and not 0 <= self.top_clearance_m < float("inf"):
+            raise ValueError(f"MeshSurface.top_clearance_m must be None or a finite height >= 0, "
+                             f"got {self.top_clearance_m!r}")
 
     def resolved_path(self) -> Path:
         path = Path(self.path)
