@@ -259,6 +259,8 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
 
     built = tables.build(spec, results_dir)
     for t in built:
+        if not t.frame["episodes"].notna().any():  # a test mode not evaluated yet: its hint below
+            continue
         counts = sorted({int(n) for n in t.frame["episodes"].dropna()})
         episodes = f"{counts[0]:,} episodes" if len(counts) == 1 else "episodes: " + ", ".join(f"{n:,}" for n in counts)
         rich_table = RichTable(title=f"{t.caption}\n[dim]ours ({episodes}) | paper[/]")
@@ -276,8 +278,8 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
             continue
         mode = tables.MODE_NOTE[t.mode]
         if not t.frame["episodes"].notna().any():
-            flag = " --test-noise" if t.mode == "noise" else ""
-            console.print(f"[dim]nothing tested{mode} yet: gnc-meta evaluate {spec.name}{flag}"
+            what, flag = ("test with exploration noise", " --test-noise") if t.mode == "noise" else ("test", "")
+            console.print(f"[dim]{spec.name}: no {what} yet; run gnc-meta evaluate {spec.name}{flag}"
                           f"{escape(layout.dir_option(results_dir))}[/]", highlight=False)
             continue
         console.print(f"[dim]within the landing limits (bonus earned){mode}:[/] {tables.within_limits(t)}",

@@ -98,6 +98,8 @@ def _build_mode(spec: ExperimentSpec, results_dir: Path, mode: str) -> list[Tabl
     paper = spec.paper
     paper_rows = [n for n in (paper.position_m if paper else ()) if parse_policy(n).learned or not noise]
     names = sorted(set(ours) | set(paper_rows), key=sort_key)
+    if not names:  # no paper row and nothing tested in this mode
+        return []
     unit = paper.velocity_unit if paper else "m/s"
     tables = []
     for quantity, key, scale, caption_default in (

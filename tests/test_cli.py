@@ -40,15 +40,16 @@ def evaluated(tmp_path_factory):
 def test_table_list_and_help_run_without_torch(tmp_path):
     """The registry, the specs it is built from, the tables and the command line import no torch
     (1.5 to 2 s of import): `table`, `list` and `--help` run without it, on the committed
-    summaries of every experiment of the registry."""
+    summaries of every experiment of the registry that has some."""
     committed = Path(__file__).resolve().parent.parent / "results"
-    for name in experiments.REGISTRY:
+    names = [name for name in experiments.REGISTRY if list(committed.glob(f"{name}/*/summary.json"))]
+    for name in names:
         for src in committed.glob(f"{name}/*/*.json"):  # summary.json, train_manifest.json, ...
             dst = tmp_path / src.relative_to(committed)
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(src, dst)
     code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli\n"
-            f"names = {list(experiments.REGISTRY)!r}\n"
+            f"names = {names!r}\n"
             "for args in (['list'], ['--help'], ['table', *names, '--results-dir', sys.argv[1]]):\n"
             "    r = CliRunner().invoke(gnc_meta.cli.app, args)\n"
             "    assert r.exit_code == 0, (args, r.output)\n"

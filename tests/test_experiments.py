@@ -21,13 +21,14 @@ ALL = sorted(REGISTRY)
 MARS_NAMES = [n for n in ALL if REGISTRY[n].sim.asteroid is None and isinstance(REGISTRY[n].sim.observation, StateFeatures)]
 RADAR_NAMES = [n for n in ALL if REGISTRY[n].sim.asteroid is None and n not in MARS_NAMES]
 ASTEROID_NAMES = [n for n in ALL if REGISTRY[n].sim.asteroid is not None]
+PAPER_ASTEROID_NAMES = [n for n in ASTEROID_NAMES if n != "exp6-authors"]  # its own constants: test_exp6_authors.py
 
 
 def test_registry_has_the_paper_experiments():
     assert {"mars", "exp1", "exp2", "exp4", "mars-gravity", "asteroid", "exp5"} <= set(REGISTRY)
     assert set(MARS_NAMES) == {"mars", "exp1", "exp2", "exp4", "mars-gravity"}
     assert set(RADAR_NAMES) == {"exp3", "exp3-pointing", "exp3-pointing-south", "exp3-exact", "exp3-pointing-exact"}
-    assert set(ASTEROID_NAMES) == {"asteroid", "exp5", "exp6", "exp6-radar"}
+    assert set(ASTEROID_NAMES) == {"asteroid", "exp5", "exp6", "exp6-radar", "exp6-authors"}
     for name, spec in REGISTRY.items():
         assert spec.name == name
         assert spec.description and spec.policies
@@ -164,7 +165,7 @@ def test_mars_gravity_constants():
     assert MARS_GRAVITY.drdv.gravity_mps2 == (0.0, 0.0, -3.7114)
 
 
-@pytest.mark.parametrize("name", ASTEROID_NAMES)
+@pytest.mark.parametrize("name", PAPER_ASTEROID_NAMES)
 def test_asteroid_constants(name):
     spec = REGISTRY[name]
     sim = spec.sim
