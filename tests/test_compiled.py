@@ -145,3 +145,20 @@ def test_a_ray_casting_step_keeps_its_guards_and_runs_whole_rollouts(spec, monke
     rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, 3, torch.Generator().manual_seed(5),
                            torch.Generator().manual_seed(6), 20, step)  # to every episode's end
     assert not rollout.mask[-1].any() and raw.shape[0] == rollout.steps
+
+
+@needs_compiler
+def test_compiled_rollout_records_the_privileged_features(monkeypatch):
+    """A privileged critic's ground-truth features (TrainConfig.critic_input) come out of the
+    compiled step as out of the eager one, step by step."""
+    monkeypatch.setenv(compiled.ENV_VAR, "1")
+    spec = _first_state_observed()[0]
+    ppo = _agent(spec, recurrent=True)
+    make_sim = lander_factory(spec.training_sim, privileged="shaping_altitude")
+    step, mode = compiled.rollout_step(make_sim, ppo.policy, ppo.scaler, 5, updates=1)
+    assert mode == "compiled"
+    (eager, _), (comp, _) = [collect(make_sim, ppo.policy, ppo.scaler, 5, torch.Generator().manual_seed(2),
+                                     torch.Generator().manual_seed(3), 20, fn) for fn in (policy_step, step)]
+    assert torch.equal(eager.mask, comp.mask) and eager.raw_privileged.shape[-1] == 5
+    scale = eager.raw_privileged.abs().amax((0, 1)).clamp_min(1.0)
+    assert float(((eager.raw_privileged - comp.raw_privileged).abs() / scale).max()) < 1e-5
