@@ -39,7 +39,7 @@ def markdown(names, results_dir: Path) -> str:
     out = []
     for name in names:
         spec = experiments.get_variant(name)
-        position, velocity = tables.build(spec, results_dir)
+        position, velocity = tables.build(spec, results_dir)[:2]  # the deterministic test
         spread = tables.seed_spread(spec, results_dir)
         out += [f"**{spec.name}** ({spec.reproduces or 'beyond the paper'}):", "",
                 f"| policy | \\|r_f\\| (m) | paper | \\|v_f\\| ({velocity.unit}) | paper | within limits "

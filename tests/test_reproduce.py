@@ -189,12 +189,15 @@ def awaits_issue_33(spec, policy: str, results: Path) -> bool:
 def test_committed_results_are_up_to_date():
     """A fresh clone's results: the steps of every committed table row are done (nothing
     would retrain or re-evaluate), so the code still accepts what produced them. The exceptions
-    are named: GRU rows still trained with the per-gate weight init, before the authors' stacked
-    draw became the default, which reproduce retrains (their only difference must be that init);
-    and the exp3 rows awaiting the issue-33 retraining (`awaits_issue_33`)."""
+    are named, and their only difference must be the one named: GRU rows still trained with the
+    per-gate weight init, before the authors' stacked draw became the default; the exp3 rows
+    awaiting the issue-33 retraining (`awaits_issue_33`: the constraint, terrain and target
+    height); and the exp6 rows trained before their critic became the authors' privileged GRU
+    (issue 34). Reproduce retrains them all."""
     from gnc_meta.reporting import tables
 
-    old_init = "gru_init: per_gate -> stacked"
+    another = "trained with another configuration ({})"
+    per_gate, critic = "gru_init: per_gate -> stacked", "critic_input: observation -> shaping; critic_recurrent: None -> True"
     results = Path(__file__).resolve().parent.parent / "results"
     stale, checked = [], 0
     for spec in experiments.REGISTRY.values():
@@ -204,10 +207,14 @@ def test_committed_results_are_up_to_date():
         planned = plan.plan([spec.name], [0], results, policies=rows)
         allowed = set()
         for p in planned:
-            reasons = {old_init}
-            if p.step.kind == "train" and awaits_issue_33(spec, p.step.policy, results):
-                reasons |= {"sim", f"{old_init}; sim"}
-            if p.step.kind == "train" and p.reason in {f"trained with another configuration ({r})" for r in reasons}:
+            if p.step.kind != "train":
+                continue
+            reasons = {per_gate}
+            if awaits_issue_33(spec, p.step.policy, results):
+                reasons |= {"sim", f"{per_gate}; sim"}
+            if spec.name in ("exp6", "exp6-radar"):
+                reasons |= {critic, f"{critic}; {per_gate}"}
+            if p.reason in {another.format(r) for r in reasons}:
                 allowed.add(p.step.policy)
         stale += [f"{p.step.id}: {p.reason}" for p in planned if p.todo and p.step.kind != "table"
                   and not (p.step.policy in allowed and (p.step.kind == "train" or p.reason == "after train"))]

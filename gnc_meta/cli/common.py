@@ -150,10 +150,13 @@ EVAL_EPISODES = typer.Option(10_000, "--eval-episodes", help="Test episodes afte
 
 
 def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False) -> None:
+    from gnc_meta.common import layout
     from gnc_meta.reporting import tables
 
     built = tables.build(spec, results_dir)
     for t in built:
+        if not t.frame["episodes"].notna().any():  # a test mode not evaluated yet: its hint below
+            continue
         counts = sorted({int(n) for n in t.frame["episodes"].dropna()})
         episodes = f"{counts[0]:,} episodes" if len(counts) == 1 else "episodes: " + ", ".join(f"{n:,}" for n in counts)
         rich_table = RichTable(title=f"{t.caption}\n[dim]ours ({episodes}) | paper[/]")
@@ -166,15 +169,26 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
             rich_table.add_row(row["label"], *(tables.fmt(row[f"ours_{s}"], t.decimals) for s in tables.STATS),
                                *(tables.fmt(row[f"paper_{s}"], t.decimals) for s in tables.STATS))
         console.print(rich_table)
-    console.print(f"[dim]within the landing limits (bonus earned):[/] {tables.within_limits(built[0])}",
-                  highlight=False)
-    console.print(f"[dim]landed (touchdown, within the limits or not):[/] {tables.landed_shares(built[0])}",
-                  highlight=False)
-    heights = tables.touchdown_heights(built[0])
-    if heights:
-        console.print(f"[dim]touchdown height above the shape model (m), mean / σ / min / max:[/] {heights}",
+    for t in built:
+        if t.quantity != "position":
+            continue
+        mode = tables.MODE_NOTE[t.mode]
+        if not t.frame["episodes"].notna().any():
+            what, flag = ("test with exploration noise", " --test-noise") if t.mode == "noise" else ("test", "")
+            console.print(f"[dim]{spec.name}: no {what} yet; run gnc-meta evaluate {spec.name}{flag}"
+                          f"{escape(layout.dir_option(results_dir))}[/]", highlight=False)
+            continue
+        console.print(f"[dim]within the landing limits (bonus earned){mode}:[/] {tables.within_limits(t)}",
                       highlight=False)
-    for note in tables.not_landed_notes(built[0]) + tables.gru_init_notes(built[0], spec, results_dir):
+        console.print(f"[dim]landed (touchdown, within the limits or not){mode}:[/] {tables.landed_shares(t)}",
+                      highlight=False)
+        heights = tables.touchdown_heights(t)
+        if heights:
+            console.print(f"[dim]touchdown height above the shape model (m), mean / σ / min / max{mode}:[/] "
+                          f"{heights}", highlight=False)
+        for note in tables.not_landed_notes(t):
+            console.print(f"[yellow]note[/] {note}{mode}", highlight=False)
+    for note in tables.gru_init_notes(built[0], spec, results_dir):
         console.print(f"[yellow]note[/] {note}", highlight=False)
     if latex:
         console.print(tables.to_latex(spec, built), markup=False, highlight=False)

@@ -62,11 +62,17 @@ def evaluate(
         "hold (SB3 zips are cloudpickled objects; torch.export archives may hold pickles). Pass it only for files "
         "from a source you trust. gnc-meta's own policy.pt and checkpoint.pt files hold tensors only and are "
         "always safe to open."),
+    test_noise: bool = typer.Option(
+        False, "--test-noise", help="Act with each learned policy's trained exploration noise (its Gaussian with the "
+        "learned log-variance, seeded from --seed) instead of the mean action, on the same test episodes; results "
+        "go to .../<policy>/test-noise/, beside the deterministic test (the paper's tables: the mean). The authors "
+        "tested exp6 both ways (REFERENCE)."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
-    under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/).
-    Every training seed found is evaluated, all on the same test episodes."""
+    under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/; with
+    --test-noise in their test-noise/ directory). Every training seed found is evaluated, all on
+    the same test episodes."""
     from gnc_meta.common import layout
     from gnc_meta.common.io import ensure_dir
     from gnc_meta.controllers import available_policies, load_controller, trained_seeds
@@ -84,6 +90,9 @@ def evaluate(
                             "--policy-file FILE, and leave the row out of --policy")
     if policy_file and not experiment:
         raise UserError("--policy-file needs the experiment to test on, e.g. gnc-meta evaluate exp1 --policy-file FILE")
+    if test_noise and (policy_file or any(not pid.learned for pid in chosen or ())):
+        raise UserError("--test-noise tests gnc-meta's learned policies (mlp, gru<T>) with their exploration noise; "
+                        "DR/DV and --policy-file agents have none")
     if policy_file:
         from gnc_meta.guidance.external import check_trusted
 
@@ -93,6 +102,8 @@ def evaluate(
     jobs = []
     for spec in specs if policy or not policy_file else ():  # --policy-file alone: the external agents only
         names = [p.name for p in chosen] if chosen else available_policies(spec, results_dir)
+        if test_noise:  # the default rows: DR/DV has no noise to test with
+            names = [name for name in names if parse_policy(name).learned]
         # Every training seed of each row, on the same test episodes; loaded up front, so a
         # missing or corrupt policy fails before any work.
         found = lambda pid, spec=spec: trained_seeds(results_dir, spec.name, pid) or [0]  # noqa: E731
@@ -112,10 +123,10 @@ def evaluate(
     for spec in {spec.name: spec for spec, *_ in jobs}.values():
         stages.check_before_work(spec, episodes)
     for spec, pid, train_seed, _ in jobs:  # where each row's results go, before any work
-        ensure_dir(layout.seed_dir(results_dir, spec.name, pid.name, train_seed))
+        ensure_dir(layout.test_dir(results_dir, spec.name, pid.name, train_seed, test_noise))
     torch.set_num_threads(threads)
     for spec, pid, train_seed, controller in jobs:
-        do_evaluate(spec, pid, episodes, seed, results_dir, controller, train_seed)
+        do_evaluate(spec, pid, episodes, seed, results_dir, controller, train_seed, test_noise)
 
 
 def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restart: bool,
@@ -173,17 +184,19 @@ def do_train(spec, pid, episodes: Optional[int], seed: int, resume: bool, restar
     return result
 
 
-def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controller=None, train_seed: int = 0):
+def do_evaluate(spec, pid, episodes: int, seed: int, results_dir: Path, controller=None, train_seed: int = 0,
+                test_noise: bool = False):
     """Test one trained seed of a row (`seed`: the test episodes; `train_seed`: which policy)."""
     from gnc_meta.controllers import load_controller
     from gnc_meta.pipeline import stages
 
     controller = controller or load_controller(spec, pid, results_dir, train_seed)
     with progress() as bar:
-        name = pid.name + (f" (training seed {train_seed})" if train_seed else "")
+        name = pid.name + (f" (training seed {train_seed})" if train_seed else "") + (
+            " with exploration noise" if test_noise else "")
         task = bar.add_task(f"{spec.name} {name}", total=episodes)
         result = stages.evaluate_row(spec, pid, episodes, seed, results_dir, controller, train_seed,
-                                     on_step=lambda k: bar.advance(task, k))
+                                     on_step=lambda k: bar.advance(task, k), test_noise=test_noise)
     s = result.summary
     console.print(
         f"  |r_f| {s['position_m']['mean']:.2f}/{s['position_m']['sigma']:.2f}/{s['position_m']['max']:.2f} m  "
@@ -260,7 +273,9 @@ def _register_run(spec):
               "episodes": (TRAIN_EPISODES, Optional[int]), "seed": (SEED, int), "resume": (RESUME, bool),
               "restart": (RESTART, bool), "threads": (THREADS, int), "eval_episodes": (EVAL_EPISODES, int),
               "results_dir": (RESULTS_DIR, Path)}
-    shared |= {key: (typer.Option(None, "--" + key.replace("_", "-"), help=SIM_OPTIONS[key].help), Optional[float])
+    # A range (LOW..HIGH) or a choice arrives as text; variant() parses and checks it.
+    shared |= {key: (typer.Option(None, "--" + key.replace("_", "-"), help=SIM_OPTIONS[key].help),
+                     Optional[float] if SIM_OPTIONS[key].kind == "number" else Optional[str])
                for key in spec.options}
     command.__signature__ = inspect.Signature([
         inspect.Parameter(key, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
