@@ -54,7 +54,7 @@ class NonFiniteAction(UserError, ArithmeticError):
 
 
 def bytes_per_episode(spec: LanderSpec) -> int:
-    if spec.reward.glideslope != "path":
+    if not spec.stores_path:
         return BASE_BYTES_PER_EPISODE
     steps = math.ceil(spec.termination.time_limit_s / spec.integration.nav_period_s) + 2  # as LanderSim.path
     return BASE_BYTES_PER_EPISODE + PATH_BYTES_PER_STEP * steps
@@ -73,6 +73,25 @@ def checked_action(controller: Controller, action: torch.Tensor) -> torch.Tensor
         raise NonFiniteAction(f"the {controller.name} controller commanded a NaN or infinite thrust; its "
                               "policy file holds non-finite weights or scaler values: retrain it with gnc-meta train")
     return action
+
+
+TEST_NOISE_SEED_OFFSET = 1_000_003
+"""The exploration noise of a test with noise is seeded with the test seed plus this (training's
+action noise takes the same offset from its seed), apart from the episodes' own draws."""
+
+
+class NoTestNoise(UserError, ValueError):
+    pass
+
+
+def with_test_noise(controller: Controller, seed: int) -> Controller:
+    """`controller` acting with its trained exploration noise on the test episodes of `seed`;
+    only a learned policy has one (DR/DV and outside agents are refused)."""
+    noisy = getattr(controller, "with_test_noise", None)
+    if noisy is None:
+        raise NoTestNoise(f"{controller.name} has no exploration noise to test with; --test-noise applies to "
+                          "gnc-meta's learned policies (mlp, gru<T>)")
+    return noisy(seed + TEST_NOISE_SEED_OFFSET)
 
 
 @dataclass

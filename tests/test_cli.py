@@ -39,15 +39,16 @@ def evaluated(tmp_path_factory):
 def test_table_list_and_help_run_without_torch(tmp_path):
     """The registry, the specs it is built from, the tables and the command line import no torch
     (1.5 to 2 s of import): `table`, `list` and `--help` run without it, on the committed
-    summaries of every experiment of the registry."""
+    summaries of every experiment of the registry that has some."""
     committed = Path(__file__).resolve().parent.parent / "results"
-    for name in experiments.REGISTRY:
+    names = [name for name in experiments.REGISTRY if list(committed.glob(f"{name}/*/summary.json"))]
+    for name in names:
         for src in committed.glob(f"{name}/*/*.json"):  # summary.json, train_manifest.json, ...
             dst = tmp_path / src.relative_to(committed)
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(src, dst)
     code = ("import sys\nfrom typer.testing import CliRunner\nimport gnc_meta.cli.main\n"
-            f"names = {list(experiments.REGISTRY)!r}\n"
+            f"names = {names!r}\n"
             "for args in (['list'], ['--help'], ['table', *names, '--results-dir', sys.argv[1]]):\n"
             "    r = CliRunner().invoke(gnc_meta.cli.main.app, args)\n"
             "    assert r.exit_code == 0, (args, r.output)\n"
@@ -164,12 +165,14 @@ def test_table_flags_episodes_that_did_not_land(evaluated, tmp_path):
     result = invoke("table", "exp1", "--latex", "--csv", "--results-dir", results)
     assert result.exit_code == 0, (result.output, result.exception)
     text = result_text(result)
-    assert "37 ended at the time limit and 13 diverged (of 200 test episodes)" in text
+    assert "DR/DV: 75.0 % landed; 37 at the time limit, 13 diverged (of 200 test episodes)" in text
     assert f"{100 * summary['success_rate']:.1f} %" in text  # the within-limits line
+    assert "landed (touchdown, within the limits or not): " in text and "DR/DV 75.0 %" in text
     tex = (results / "exp1" / "table.tex").read_text()
-    assert "\\footnotesize DR/DV: 37 ended at the time limit" in tex
+    assert "\\footnotesize DR/DV: 75.0 % landed; 37 at the time limit" in tex
     csv = pd.read_csv(results / "exp1" / "table.csv").set_index(["quantity", "policy"])
     assert csv.loc[("position", "drdv"), "timeouts"] == 37
+    assert csv.loc[("position", "drdv"), "landed"] == 0.75
     assert csv.loc[("position", "drdv"), "within_limits"] == pytest.approx(summary["success_rate"])
 
 

@@ -6,7 +6,8 @@ The policy observes only the four beams' slant ranges and Doppler closing speeds
 (8 values); the ranges come from the paper's fast plane-stack model over the DTM
 (gnc_meta.sim.heightfield), errors included. The DTM is the project's default
 terrain (gnc_meta.world.dtm.DefaultTerrain; the paper's HiRISE map is not available):
-DTM frame target (4000, 4000, 400) m, 50 m above a 350 m hill top.
+DTM frame target (4000, 4000, 400) m, 76.7 m above the ground under it (323.3 m, the authors'
+map, REFERENCE), on the flank of a 350 m hill (the paper: "50 m above the top of a hill at 350 m").
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from gnc_meta.sim.surfaces import HeightField
 
 # The committed default terrain (data/dtm/README.md); gnc-meta dtm default writes it again.
 TERRAIN_PATH = "data/dtm/exp3-default.npz"
-TERRAIN_SHA256 = "350dd00faffd3f71957b905302a04d3107ae664095b74d5aa4d23c5e23f96c97"
+TERRAIN_SHA256 = "ce57a531576b86bd31caf0a85b23f5ab785e2f6fd92253f3211ab46af48e629e"
 
 # DTM-frame regions the map must cover: the deployment area plus the beams' footprints
 # at the start (the widest: beams up to ~52 deg from the vertical, from ~2800 m).
@@ -33,12 +34,13 @@ EXP3_TERRAIN = HeightField(TERRAIN_PATH, TERRAIN_SHA256, target_m=(4000.0, 4000.
 EXP3_SENSOR = AltimeterSpec(beams=RADAR_FOUR, pointing=PointingLaw("velocity", (-0.25, 0.0, -1.0)),
                             surface=EXP3_TERRAIN, max_range_m=10_000.0)
 
-# REFERENCE, Exp3 (the authors' choices): vx in [-70, -30] m/s, the glideslope constraint
-# (ratio 0.5, -50, episode ends); mass +-10 % of 2000 kg is the paper's U(1800, 2200) already.
+# REFERENCE, Exp3 (the authors' choices): vx in [-70, -30] m/s, their glideslope constraint
+# (the path ratio, GlideslopeConstraint's defaults; the cone reading is spec.CONE_READING);
+# mass +-10 % of 2000 kg is the paper's U(1800, 2200) already.
 EXP3_SIM = LanderSpec(
     initial=InitialConditions(velocity_mps=box((-70, -30), (-30, 30), (-90, -70))),
     observation=EXP3_SENSOR,
-    glideslope_constraint=GlideslopeConstraint(min_ratio=0.5, penalty=-50.0),
+    glideslope_constraint=GlideslopeConstraint(),
 )
 
 EXP3 = ExperimentSpec(
@@ -61,6 +63,7 @@ EXP3 = ExperimentSpec(
 # target 330 m high in the DTM frame; z = 1000 m, x in [0, 1000], y in [-500, 500],
 # vx in [-30, -10], vy in [-30, 30], vz in [-50, -40]; no glideslope constraint.
 POINTING_TERRAIN = replace(EXP3_TERRAIN, target_m=(4000.0, 4000.0, 330.0), cover_m=POINTING_COVER)
+POINTING_CLEARANCE_M = 6.7  # REFERENCE: that target is 6.7 m above the ground under it (tests check)
 POINTING_SIM = replace(
     EXP3_SIM,
     initial=InitialConditions(position_m=box((0, 1000), (-500, 500), (1000, 1000)),
@@ -87,9 +90,9 @@ EXP3_POINTING = ExperimentSpec(
 
 # The paper's "landing site further to the south (bottom of DTM)", where "performance
 # degrades" (no table): 3 km south of the main site, over the default map's smoother south;
-# the target 20 m below the local ground as at the main site (330 m under a 350 m hill top).
+# the target as high above the local ground as at the main site (6.7 m).
 SOUTH_GROUND_M = 162.3  # default terrain at (4000, 1000) m (tests/test_terrain.py checks it)
-SOUTH_TERRAIN = replace(POINTING_TERRAIN, target_m=(4000.0, 1000.0, SOUTH_GROUND_M - 20.0),
+SOUTH_TERRAIN = replace(POINTING_TERRAIN, target_m=(4000.0, 1000.0, SOUTH_GROUND_M + POINTING_CLEARANCE_M),
                         cover_m=(3000.0, 5500.0, 0.0, 2000.0))
 EXP3_POINTING_SOUTH = ExperimentSpec(
     name="exp3-pointing-south",

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 
 from gnc_meta.sim import physics, state as state_mod
-from gnc_meta.sim.observation import make_observer
+from gnc_meta.sim.observation import make_observer, privileged_observer
 from gnc_meta.sim.reward import Outcome, RewardTerms, Termination, glideslope_violated, reward_terms, termination
 from gnc_meta.sim.shaping import target_velocity
 from gnc_meta.sim.spec import LanderSpec
@@ -60,6 +60,7 @@ class Observation:
     position: torch.Tensor  # (N, 3) estimated r [m]
     velocity: torch.Tensor  # (N, 3) estimated v [m/s]
     initial_mass: torch.Tensor  # (N,) true mass at episode start [kg] (DR/DV is given it)
+    privileged: torch.Tensor | None = None  # (N, d) ground-truth features, if the simulator was asked for them
 
 
 @dataclass
@@ -68,7 +69,7 @@ class StepOutput:
 
     reward_shaping: torch.Tensor  # (N,) dense stream
     reward_terminal: torch.Tensor  # (N,) landing bonus stream
-    terminated: torch.Tensor  # (N,) bool: touchdown (z < 0)
+    terminated: torch.Tensor  # (N,) bool: touchdown (z < 0) or the glideslope constraint
     truncated: torch.Tensor  # (N,) bool: time limit or divergence
     outcome: torch.Tensor  # (N,) int64 Outcome values
     success: torch.Tensor  # (N,) bool: touchdown within the landing limits
@@ -102,7 +103,10 @@ class LanderSim:
     act_dim = 3
 
     def __init__(self, spec: LanderSpec, num_episodes: int, generator: torch.Generator,
-                 dtype: torch.dtype = torch.float64, device: torch.device | str | None = None):
+                 dtype: torch.dtype = torch.float64, device: torch.device | str | None = None,
+                 privileged: str | None = None):
+        """`privileged`: a name of sensors.PRIVILEGED_FEATURES that `observe` also returns
+        (for a training critic or an outside agent's; None: none)."""
         self.spec = spec
         self.dtype = dtype
         self.device = torch.device(device or "cpu")
@@ -110,6 +114,7 @@ class LanderSim:
         self.gravity = torch.tensor(spec.gravity_mps2, dtype=dtype)  # CPU: used by the draws
         self.obs_dim = spec.obs_dim
         self.observer = make_observer(spec)
+        self.privileged_observer = privileged_observer(spec, privileged) if privileged else None
         if spec.asteroid is not None:
             self.target = torch.tensor(spec.asteroid.target_position_m, dtype=dtype, device=self.device)
         self.rows = self.sample_rows(num_episodes)
@@ -118,7 +123,7 @@ class LanderSim:
         # Step-major (step, slot, xyz): one step's writes land in one contiguous plane, not
         # one row in each episode's own stretch of a buffer of hundreds of MB.
         self.path = (torch.zeros(self.max_steps + 1, num_episodes, 3, dtype=dtype, device=self.device)
-                     if spec.reward.glideslope == "path" else None)
+                     if spec.stores_path else None)
         self.path_count = torch.zeros(num_episodes, dtype=torch.long, device=self.device)
 
     # ----- episode start -------------------------------------------------
@@ -196,8 +201,10 @@ class LanderSim:
 
     def observe(self) -> Observation:
         nav = self.estimate()
-        vector = self.observer(self.rows.state, self.rows.params, nav)
-        return Observation(vector, nav.r, nav.v, self.rows.params.mass0)
+        state, params = self.rows.state, self.rows.params
+        vector = self.observer(state, params, nav)
+        extra = self.privileged_observer(state, params, nav) if self.privileged_observer else None
+        return Observation(vector, nav.r, nav.v, params.mass0, extra)
 
     # ----- dynamics -------------------------------------------------------
     def thrust(self, action: torch.Tensor) -> torch.Tensor:
@@ -263,14 +270,27 @@ class LanderSim:
             elif bool(success.any()):
                 touched = success.clone()
                 success[touched] = self.glideslope_deg(touched) > rew.glideslope_min_deg
-        violated = glideslope_violated(spec, r, landed)  # exp3's constraint (None: off)
-        terms = reward_terms(spec, v, v_targ, thrust, success, violated)
+        gs = self._constraint_ratio(r)  # exp3's glideslope constraint (None: off)
+        violated = glideslope_violated(spec, gs, landed)
+        if violated is not None:
+            success = success & ~violated  # the constraint ended it: not a landing
+        terms = reward_terms(spec, v, v_targ, thrust, success, gs, violated)
 
         dist = r.norm(dim=-1)
         st.range_min = torch.minimum(st.range_min, dist)
         end = termination(spec, landed, dist, st.range_min, t, violated)
         return StepOutput(terms.shaping, terms.terminal, end.terminated, end.truncated, end.outcome, success,
                           thrust, terms, end)
+
+    def _constraint_ratio(self, r: torch.Tensor) -> torch.Tensor | None:
+        """(N,) the glideslope constraint's ratio at positions r (N, 3) after a step, as its
+        measure says (GlideslopeConstraint); None where the spec has none."""
+        gc = self.spec.glideslope_constraint
+        if gc is None:
+            return None
+        if gc.measure == "cone":
+            return r[:, 2] / r[:, :2].norm(dim=-1)
+        return self._path_ratio(self.rows.episode, r, gc.ref_height_m)
 
     def terminal_stats(self, mask: torch.Tensor) -> TerminalStats:
         """Terminal statistics of the rows in `mask` (call right after `step`)."""
@@ -287,16 +307,19 @@ class LanderSim:
         return self._glideslope(self.rows.episode[mask], st.r[mask], st.v[mask])
 
     def _glideslope(self, episode: torch.Tensor, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """Glideslope of the episodes in slots `episode` at positions r, velocities v (N, 3)."""
-        if self.path is None:
+        """Glideslope [deg] of the episodes in slots `episode` at positions r, velocities v (N, 3)."""
+        rew = self.spec.reward
+        if rew.glideslope == "velocity":
             return physics.velocity_glideslope_deg(v)
-        count, height = self.path_count[episode], self.spec.reward.glideslope_ref_height_m
+        return torch.rad2deg(torch.atan(self._path_ratio(episode, r, rew.glideslope_ref_height_m)))
 
-        def paths(slots):  # (N, K, 3), oldest first
-            return self.path[:, slots].transpose(0, 1)
-
+    def _path_ratio(self, episode: torch.Tensor, r: torch.Tensor, height: float) -> torch.Tensor:
+        """The authors' path ratio gs (physics.path_ratio) of the episodes in slots `episode` at
+        positions r (N, 3), from the latest stored position more than `height` away in altitude."""
+        count = self.path_count[episode]
         if torch.compiler.is_compiling():  # traced: no data-dependent branch
-            return physics.path_glideslope_deg(paths(episode), count, r, height)
+            paths = self.path[:, episode].transpose(0, 1)  # (N, K, 3), oldest first
+            return physics.path_ratio(*physics.path_reference(paths, count, r, height), r)
         # The reference is usually a few steps back: search the latest RECENT_PATH_STEPS first
         # (oldest first; before step 0 it repeats step 0), then the whole path for the rows
         # whose reference is older. The same reference as one search over the whole path.
@@ -306,8 +329,10 @@ class LanderSim:
         ref, found = physics.path_reference(recent, torch.where(count > 0, RECENT_PATH_STEPS, 0), r, height)
         older = ~found & (count > RECENT_PATH_STEPS)
         if bool(older.any()):
-            ref[older], found[older] = physics.path_reference(paths(episode[older]), count[older], r[older], height)
-        return physics.glideslope_from_reference_deg(ref, found, r)
+            slots = episode[older]
+            ref[older], found[older] = physics.path_reference(self.path[:, slots].transpose(0, 1), count[older],
+                                                              r[older], height)
+        return physics.path_ratio(ref, found, r)
 
     @property
     def max_steps(self) -> int:
