@@ -31,3 +31,18 @@ def assert_user_error(result, *needles):
     for needle in needles:
         assert needle in message, f"{needle!r} not in {message!r}"
     return message
+
+
+def rewrite_summary(path, summary: dict) -> None:
+    """Write an edited summary.json and record its sha256 in the manifest beside it, as an
+    evaluation that gave these numbers would (`gnc-meta table` refuses a summary its manifest
+    does not vouch for)."""
+    import hashlib
+    import json
+
+    data = json.dumps(summary).encode()
+    path.write_bytes(data)
+    manifest_path = path.parent / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest["files"][path.name] = hashlib.sha256(data).hexdigest()
+    manifest_path.write_text(json.dumps(manifest))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from cli_helpers import assert_ok, assert_user_error, invoke, runner  # noqa: F401
+from cli_helpers import assert_ok, assert_user_error, invoke, rewrite_summary, runner  # noqa: F401
 
 import gnc_meta
 from gnc_meta import experiments
@@ -161,7 +161,7 @@ def test_table_flags_episodes_that_did_not_land(evaluated, tmp_path):
     summary = json.loads(summary_path.read_text())
     assert "timeout" not in result_text(invoke("table", "exp1", "--results-dir", results))
     summary["outcomes"] = {"landed": 150, "timeout": 37, "diverged": 13}
-    summary_path.write_text(json.dumps(summary))
+    rewrite_summary(summary_path, summary)
     result = invoke("table", "exp1", "--latex", "--csv", "--results-dir", results)
     assert result.exit_code == 0, (result.output, result.exception)
     text = result_text(result)
@@ -223,7 +223,7 @@ def test_untrained_policy(tmp_path):
 
 def test_untrained_gru_policy_names_steps(tmp_path):
     result = invoke("evaluate", "exp1", "--policy", "gru20", "--episodes", 5, "--results-dir", tmp_path)
-    assert_user_error(result, "gnc-meta train exp1 --policy gru --steps 20")
+    assert_user_error(result, "gnc-meta train exp1 --steps 20")
 
 
 # ------------------------------------------------------------ version, help

@@ -181,7 +181,7 @@ def test_ctrl_c_in_the_cli_exits_130(tmp_path, monkeypatch):
     monkeypatch.setattr(train_mod, "train", interrupted)
     result = invoke("train", "mars", "--policy", "mlp", "--episodes", 30, "--results-dir", tmp_path)
     assert result.exit_code == 130, (result.exit_code, result.output)
-    assert "--resume" in result.output
+    assert "nothing saved" in result.output  # interrupted before its first checkpoint
     assert "Traceback" not in result.output
 
 

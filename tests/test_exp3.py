@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 import torch
 
-from cli_helpers import assert_ok, assert_user_error, invoke
+from cli_helpers import assert_ok, assert_user_error, invoke, rewrite_summary
 from gnc_meta import experiments
 from gnc_meta.experiments import exp3
 from gnc_meta.sim.lander import LanderSim
@@ -159,7 +159,7 @@ def test_tiny_training_then_evaluation(tmp_path):
     summary_path = tmp_path / "exp3" / "mlp" / "summary.json"
     summary = json.loads(summary_path.read_text())
     summary["outcomes"] = {"landed": 150, "timeout": 10, "diverged": 0, "glideslope": 40}
-    summary_path.write_text(json.dumps(summary))
+    rewrite_summary(summary_path, summary)
     text = " ".join(assert_ok(invoke("table", "exp3", "--results-dir", tmp_path)).output.split())  # unwrapped
     assert "RL: 75.0 % landed; 40 ended by the glideslope constraint, 10 at the time limit (of 200" in text
     assert "landed (touchdown, within the limits or not): RL 75.0 %" in text

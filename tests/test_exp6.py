@@ -319,7 +319,7 @@ def test_test_noise_acts_with_the_trained_noise_on_the_same_episodes(tiny_exp6):
 
     table = invoke("table", "exp6", "--csv", "--latex", "--results-dir", results)
     assert table.exit_code == 0, table.output
-    assert "tested with the policy's exploration noise" in table.output
+    assert "tested with the policy's exploration noise" in " ".join(table.output.split())  # unwrapped
     assert "tab:gnc-meta-exp6-position-noise" in table.output
     frame = pd.read_csv(results / "exp6" / "table.csv")
     mlp = frame[frame["policy"] == "mlp"].set_index(["test", "quantity"])

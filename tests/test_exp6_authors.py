@@ -4,6 +4,7 @@ that `exp6@KEY=VALUE` sets alone (so each can be ablated), each taking effect in
 from __future__ import annotations
 
 import math
+
 import numpy as np
 import pytest
 import torch
@@ -11,8 +12,8 @@ import torch
 from gnc_meta import experiments
 from gnc_meta.experiments.exp6 import AUTHORS_EXP6, EXP6
 from gnc_meta.experiments.variants import SIM_OPTIONS, variant
+from gnc_meta.sim.casters import make_surface
 from gnc_meta.sim.lander import LanderSim
-from gnc_meta.sim.surfaces import make_surface
 from tests.cli_helpers import assert_ok, assert_user_error, invoke
 
 N = 400

@@ -115,6 +115,8 @@ def test_seed_spread_says_which_seeds_reach_each_paper_cell(tmp_path):
         summary = {"episodes": 10, **{key: stats(1.0, 1.0) for key in tables.SUMMARY_STATS},
                    "position_m": stats(r_mean, r_max), "velocity_mps": stats(v_mean, v_mean * 10)}
         (row / layout.SUMMARY_FILE).write_text(json.dumps(summary))
+        (row / layout.MANIFEST_FILE).write_text(json.dumps({"experiment": spec.name, "policy": policy,
+                                                            "train_seed": seed}))
     spread = tables.seed_spread(spec, tmp_path).set_index("cell")
     assert spread.loc["|r_f| mean", "reached"] == "all"
     assert spread.loc["|r_f| max", "reached"] == "some"
