@@ -218,3 +218,56 @@ def test_read_terrain_refuses_bad_files(tmp_path):
     holes.write_bytes(terrain_bytes(TerrainMap(np.full((5, 5), np.nan, np.float32), 1.0)))
     with pytest.raises(TerrainError, match="no-data"):
         read_terrain(holes)
+
+
+def _pds_with(tmp_path, old: str, new: str) -> Path:
+    """The PDS3 fixture with one label line changed (the label re-padded to its 2 records)."""
+    data = MARS_PDS.read_bytes()
+    label, image = data[:560].decode(), data[560:]
+    assert old in label
+    label = label.rstrip(" ").replace(old, new).ljust(560)
+    path = tmp_path / "bad.IMG"
+    path.write_bytes(label.encode() + image)
+    return path
+
+
+@pytest.mark.parametrize("old, new, needles", [
+    ("LINES = 120", "LINES = 10**12", ["LINES", "integer"]),
+    ("LINES = 120", "LINES = abc", ["LINES", "integer"]),
+    ("LINES = 120", "LINES = 1000000000000", ["LINES"]),
+    ("LINES = 120", "LINES = 12.5", ["LINES", "integer"]),
+    ("LINE_SAMPLES = 70", "LINE_SAMPLES = 0", ["LINE_SAMPLES"]),
+    ("LINES = 120", "LINES = 100000", ["truncated"]),  # a plausible count the file does not hold
+    ("^IMAGE = 3", "^IMAGE = -3", ["^IMAGE"]),
+    ("^IMAGE = 3", "^IMAGE = 0", ["^IMAGE"]),
+    ("RECORD_BYTES = 280", "RECORD_BYTES = -280", ["RECORD_BYTES"]),
+    ("UNIT = METER", "SCALING_FACTOR = abc", ["SCALING_FACTOR", "number"]),
+    ("UNIT = METER", "SCALING_FACTOR = 1e300", ["SCALING_FACTOR"]),
+    ("UNIT = METER", "OFFSET = NaN", ["OFFSET"]),
+    ("VALID_MINIMUM = -8000.0", "VALID_MINIMUM = abc", ["VALID_MINIMUM"]),
+    ("MAP_SCALE = 1.01", "MAP_SCALE = -1.01", ["MAP_SCALE"]),
+    ("UNIT = METER", "SCALING_FACTOR = 1e29", ["beyond"]),  # in range, but the heights it gives are not
+])
+def test_import_refuses_bad_pds_label_numbers(tmp_path, old, new, needles):
+    """Issue 37: a label's numbers are parsed and range-checked (one line, exit 2, nothing written)."""
+    out = tmp_path / "o.npz"
+    assert_user_error(invoke("dtm", "import", _pds_with(tmp_path, old, new), "--out", out), *needles)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".npz"])
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, 1e300, -2e5])
+def test_import_refuses_infinite_or_absurd_heights(tmp_path, suffix, bad):
+    """Issue 37: inf or |h| > 1e5 m heights are refused, not written as an all-NaN or inf map;
+    NaN stays the no-data mark (filled from its neighbours)."""
+    z = np.load(MARS).astype(np.float64)
+    z[5, 7] = bad
+    path = tmp_path / f"bad{suffix}"
+    np.save(path, z) if suffix == ".npy" else np.savez(path, elevation=z)
+    out = tmp_path / "o.npz"
+    assert_user_error(invoke("dtm", "import", path, "--source-posting", "1", "--out", out), "beyond", "NaN")
+    assert not out.exists()
+    z[5, 7] = np.nan
+    np.save(tmp_path / "holes.npy", z)
+    assert_ok(invoke("dtm", "import", tmp_path / "holes.npy", "--source-posting", "1", "--out", out))
+    assert np.isfinite(read_terrain(out).elevation_m).all()

@@ -17,6 +17,7 @@ data/dtm/exp3-default.npz; `gnc-meta dtm default` writes it again, the same byte
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -145,9 +146,28 @@ class Raster:
     description: str
 
 
-def _pds_value(value):
-    """A pvl quantity or number as a float."""
-    return float(getattr(value, "value", value))
+MAX_ABS_HEIGHT_M = 1e5  # [m] no planetary surface lies 100 km from its datum (Olympus Mons: 22 km)
+
+
+def _label_number(path: Path, block, key: str, default=None, integer: bool = False,
+                  low: float = -math.inf, high: float = math.inf) -> int | float:
+    """The number `key` of a PDS3 label block, checked: a number (an integer where `integer`),
+    finite and in [low, high]; `default` when the label lacks it."""
+    if key not in block:
+        if default is None:
+            raise TerrainError(f"PDS3 label of {path} has no {key}")
+        return default
+    raw = block[key]
+    value = getattr(raw, "value", raw)
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if ok:
+        ok = math.isfinite(value) and (not integer or float(value).is_integer()) and low <= value <= high
+    if not ok:
+        kind = "an integer" if integer else "a number"
+        shown = [f"{int(b):,}" if integer and math.isfinite(b) else f"{b:g}" for b in (low, high)]
+        span = f" in [{shown[0]}, {shown[1]}]" if math.isfinite(low) or math.isfinite(high) else ""
+        raise TerrainError(f"PDS3 label of {path}: {key} = {str(raw)[:40]!r} is not {kind}{span}")
+    return int(value) if integer else value  # an int stays an int (a MISSING_CONSTANT's float bits)
 
 
 def read_pds(path: Path) -> Raster:
@@ -170,7 +190,9 @@ def _read_pds(path: Path) -> Raster:
     if "IMAGE" not in label:
         raise TerrainError(f"PDS3 label of {path} has no IMAGE object")
     image = label["IMAGE"]
-    lines, samples, bits = int(image["LINES"]), int(image["LINE_SAMPLES"]), int(image["SAMPLE_BITS"])
+    lines = _label_number(path, image, "LINES", integer=True, low=1, high=2 ** 31)
+    samples = _label_number(path, image, "LINE_SAMPLES", integer=True, low=1, high=2 ** 31)
+    bits = _label_number(path, image, "SAMPLE_BITS", integer=True, low=1, high=64)
     sample_type = str(image["SAMPLE_TYPE"]).upper()
     kinds = {("PC_REAL", 32): "<f4", ("IEEE_REAL", 32): ">f4", ("REAL", 32): ">f4", ("PC_REAL", 64): "<f8",
              ("IEEE_REAL", 64): ">f8", ("LSB_INTEGER", 16): "<i2", ("MSB_INTEGER", 16): ">i2",
@@ -178,32 +200,46 @@ def _read_pds(path: Path) -> Raster:
     if (sample_type, bits) not in kinds:
         raise TerrainError(f"{path}: unsupported SAMPLE_TYPE {sample_type} with {bits} bits")
     pointer = label.get("^IMAGE")
-    record_bytes = int(label.get("RECORD_BYTES", 1))
+    record_bytes = _label_number(path, label, "RECORD_BYTES", default=1, integer=True, low=1, high=2 ** 31)
     if isinstance(pointer, (list, tuple)):  # ("FILE.IMG", record)
-        data_path, record = path.parent / str(pointer[0]), int(pointer[1])
+        if len(pointer) != 2:
+            raise TerrainError(f"PDS3 label of {path}: ^IMAGE = {str(pointer)[:40]!r} is not (\"FILE\", record)")
+        data_path = path.parent / str(pointer[0])
+        record = _label_number(path, {"^IMAGE": pointer[1]}, "^IMAGE", integer=True, low=1, high=2 ** 53)
     else:
-        data_path, record = path, int(_pds_value(pointer)) if pointer is not None else 1
+        data_path = path
+        record = _label_number(path, label, "^IMAGE", default=1, integer=True, low=1, high=2 ** 53)
     offset = record - 1 if getattr(pointer, "units", "") == "BYTES" else (record - 1) * record_bytes
     dtype = np.dtype(kinds[(sample_type, bits)])
+    try:
+        size = data_path.stat().st_size
+    except OSError as exc:
+        raise TerrainError(f"cannot read {data_path}, the image of {path}: {exc.strerror}") from None
+    if offset + lines * samples * dtype.itemsize > size:
+        raise TerrainError(f"{data_path} is truncated: its label says {lines} x {samples} samples from byte "
+                           f"{offset}, {offset + lines * samples * dtype.itemsize:,} bytes, the file has {size:,}")
     raw = np.fromfile(data_path, dtype=dtype, count=lines * samples, offset=offset)
     if raw.size != lines * samples:
         raise TerrainError(f"{data_path} is truncated: {raw.size} of {lines} x {samples} samples")
     z = raw.reshape(lines, samples).astype(np.float64)
-    scale, base = _pds_value(image.get("SCALING_FACTOR", 1.0)), _pds_value(image.get("OFFSET", 0.0))
+    scale = _label_number(path, image, "SCALING_FACTOR", default=1.0, low=-1e30, high=1e30)
+    base = _label_number(path, image, "OFFSET", default=0.0, low=-1e30, high=1e30)
+    if scale == 0:
+        raise TerrainError(f"PDS3 label of {path}: SCALING_FACTOR is 0")
     holes = ~np.isfinite(z)
     for key in ("MISSING_CONSTANT", "CORE_NULL", "NULL"):
         if key in image:
-            missing = image[key]
+            missing = _label_number(path, image, key)
             if isinstance(missing, int) and dtype.kind == "f" and missing > 2 ** 31:  # 16#FF7FFFFB#: float bits
                 missing = np.array([missing], np.uint32).view(np.float32)[0]
             holes |= raw.reshape(lines, samples) == np.asarray(missing).astype(dtype)
     if "VALID_MINIMUM" in image:
-        holes |= z < _pds_value(image["VALID_MINIMUM"])
+        holes |= z < _label_number(path, image, "VALID_MINIMUM")
     z = np.where(holes, np.nan, base + scale * z)
     posting = None
     projection = label.get("IMAGE_MAP_PROJECTION")
     if projection is not None and "MAP_SCALE" in projection:
-        spacing = _pds_value(projection["MAP_SCALE"])
+        spacing = _label_number(path, projection, "MAP_SCALE", low=1e-9, high=1e9)
         if str(getattr(projection["MAP_SCALE"], "units", "METERS/PIXEL")).upper().startswith("KM"):
             spacing *= 1000.0
         posting = (spacing, spacing)
@@ -262,6 +298,15 @@ def read_raster(path: Path) -> Raster:
     if suffix in (".npy", ".npz"):
         return read_array(path)
     raise TerrainError(f"{path}: unknown DTM format {suffix!r}; use a PDS3 .IMG, a GeoTIFF, .npy or .npz")
+
+
+def check_heights(path: Path, z: np.ndarray) -> None:
+    """Refuse a map whose heights (NaN = no data) include an infinity or an absurd value."""
+    known = z[~np.isnan(z)]
+    bad = known[~(np.abs(known) <= MAX_ABS_HEIGHT_M)]
+    if bad.size:
+        raise TerrainError(f"{path} has {bad.size:,} height(s) like {bad[0]:g} m, not finite or beyond "
+                           f"+-{MAX_ABS_HEIGHT_M:g} m; mark no-data posts NaN (or pass --nodata VALUE)")
 
 
 def fill_holes(z: np.ndarray) -> np.ndarray:
@@ -326,6 +371,7 @@ def import_dtm(path: Path, out: Path, options: ImportOptions = ImportOptions()) 
             raise TerrainError(f"--crop {r0},{c0},{nr},{nc} is not inside the {z.shape[0]} x {z.shape[1]} map "
                                "(row0,col0,rows,cols with at least 2 rows and columns)")
         z = z[r0:r0 + nr, c0:c0 + nc]
+    check_heights(path, z)
     valid = np.isfinite(z)
     if not valid.any():
         raise TerrainError(f"{path} has no valid elevation (every cell is no-data)")
