@@ -104,6 +104,21 @@ def test_bad_input(tmp_path, args, needles):
     assert not (tmp_path / "mars" / "mlp" / "checkpoint.pt").exists()
 
 
+@pytest.mark.parametrize("command, experiment, longest", [
+    ("train", "exp1", 501), ("run", "exp1", 501), ("plot", "exp1", 501), ("train", "exp6", 835)])
+@pytest.mark.parametrize("how", ["--steps", "--policy"])
+def test_an_unroll_beyond_the_longest_episode_is_refused_before_any_work(tmp_path, command, experiment, longest, how):
+    """Issue 37: --steps 100000000 allocated 56 GB, tracebacked and left an empty gru100000000/;
+    now one line naming the experiment's longest episode, and no directory written."""
+    results = tmp_path / "results"
+    option = ["--steps", 10 ** 8] if how == "--steps" else ["--policy", f"gru{10 ** 8}"]
+    assert_user_error(invoke(command, experiment, *option, "--results-dir", results),
+                      f"{10 ** 8:,}", f"{longest:,} navigation steps")
+    assert not results.exists()
+    # The longest unroll itself is accepted (plot then asks for the missing learning curve).
+    assert_user_error(invoke("plot", experiment, "--steps", longest, "--results-dir", results), "learning curve")
+
+
 def test_resume_with_nothing_to_resume(tmp_path):
     assert_user_error(invoke("train", "mars", "--policy", "mlp", "--resume", "--results-dir", tmp_path),
                       "nothing to resume")

@@ -5,6 +5,7 @@ import only this module of the command line (main.py imports them)."""
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -91,8 +92,26 @@ def progress() -> Progress:
                     TextColumn("episodes"), TimeElapsedColumn(), console=console, transient=False)
 
 
-def resolve_policy(policy: Optional[str], steps: Optional[int]):
-    """--policy mlp|gru|drdv with --steps T -> PolicyId (None: no policy chosen)."""
+def max_unroll(spec) -> int:
+    """The longest GRU unroll worth having: an episode's most navigation steps (the time limit over
+    the navigation period, plus the first step). A longer unroll trains the same policy as this
+    one (every episode is one chunk) but pads every rollout to T steps: 10^8 steps would need
+    tens of GB before the first update."""
+    sim = spec.sim
+    return math.ceil(sim.termination.time_limit_s / sim.integration.nav_period_s - 1e-9) + 1
+
+
+def resolve_policy(policy: Optional[str], steps: Optional[int], spec=None):
+    """--policy mlp|gru|drdv with --steps T -> PolicyId (None: no policy chosen); with `spec`,
+    a T beyond the experiment's longest episode (max_unroll) is refused."""
+    pid = _resolve_policy(policy, steps)
+    if spec is not None and pid is not None and pid.kind == "gru" and pid.steps > max_unroll(spec):
+        raise UserError(f"--steps {pid.steps:,} is longer than {spec.name}'s longest episode, {max_unroll(spec):,} "
+                        f"navigation steps; use --steps {max_unroll(spec):,} or less")
+    return pid
+
+
+def _resolve_policy(policy: Optional[str], steps: Optional[int]):
     from gnc_meta.guidance.catalog import PolicyId, parse_policy
 
     if steps is not None and steps < 1:

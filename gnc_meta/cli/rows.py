@@ -236,7 +236,7 @@ def train_command(
     never)."""
     check_training_options(episodes, threads, seed)  # before torch is imported
     spec = get_experiment(experiment)
-    pid = resolve_policy(policy, steps)
+    pid = resolve_policy(policy, steps, spec)
     if pid is None:
         raise UserError("choose a policy: --policy mlp, or --steps T for a T-step GRU")
     do_train(spec, pid, episodes, seed, resume, restart, results_dir, threads, tensorboard)
@@ -252,7 +252,7 @@ def run_experiment(spec, policy, steps, episodes, seed, resume, restart, threads
 
     positive("--eval-episodes", eval_episodes)
     check_training_options(episodes, threads, seed)  # before torch is imported
-    pid = resolve_policy(policy, steps)
+    pid = resolve_policy(policy, steps, spec)
     from gnc_meta.common import layout
     from gnc_meta.common.io import ensure_dir
     from gnc_meta.learning.train import check_resume_restart

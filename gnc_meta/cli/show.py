@@ -136,7 +136,7 @@ def plot(
         raise UserError(f"--episode must be a test episode from 0 to {test_episodes - 1}, got {picked[0] if picked[0] < 0 else picked[-1]}")
     check_seed(seed)
     spec = get_experiment(experiment)
-    pid = resolve_policy(policy, steps)
+    pid = resolve_policy(policy, steps, spec)
     if pid is None:
         raise UserError("choose a policy: --policy mlp|drdv, or --steps T for a T-step GRU")
     out_dir = layout.row_dir(results_dir, spec.name, pid.name)
