@@ -243,3 +243,18 @@ def test_help_mentions_every_option(command, options):
     assert result.exit_code == 0, result.output
     for option in options:
         assert option in result.stdout, f"{option} missing from `{command} --help`"
+
+
+@pytest.mark.parametrize("args", [("table", "exp1"), ("train", "exp1", "--policy", "mlp", "--episodes", 30),
+                                  ("evaluate", "exp1", "--policy", "drdv", "--episodes", 5),
+                                  ("run", "exp1", "--policy", "drdv", "--eval-episodes", 5), ("reproduce", "--dry-run")])
+@pytest.mark.parametrize("results_dir, needles", [
+    ("", ("--results-dir", "must name a directory")), ("  ", ("--results-dir", "must name a directory")),
+    ("a" * 256, ("--results-dir", "256 bytes")), ("ok/" + "é" * 128 + "/deeper", ("--results-dir", "256 bytes"))])
+def test_results_dir_empty_or_with_a_too_long_component_is_refused(tmp_path, monkeypatch, args, results_dir,
+                                                                     needles):
+    """Issue 37: --results-dir "" wrote into the current directory, and a component over 255 bytes
+    tracebacked ("File name too long"); both are one line, before anything is written."""
+    monkeypatch.chdir(tmp_path)
+    assert_user_error(invoke(*args, "--results-dir", results_dir), *needles)
+    assert not list(tmp_path.iterdir())

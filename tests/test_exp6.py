@@ -403,7 +403,11 @@ def test_shape_import_resamples_without_moving_the_surface(tmp_path):
 
 @pytest.mark.parametrize("args,expected", [
     (["--units", "m"], "wrong units"), (["--radius-m", "5000"], "wrong units"), (["--units", "miles"], "--units"),
-    (["--max-edge-m", "0.01"], "facets"), (["--max-edge-m", "-1"], "--max-edge-m")])
+    (["--max-edge-m", "0.01"], "facets"), (["--max-edge-m", "-1"], "--max-edge-m"),
+    # issue 37: a name too long for its files (today "File name too long") or holding a control character
+    (["--name", "a" * 300], "bytes long"), (["--name", "a" * 237], "bytes long"),
+    (["--name", "two\nlines"], "control characters"), (["--name", "tab\there"], "control characters"),
+    (["--name", "../up"], "plain file name")])
 def test_shape_import_bad_options(tmp_path, args, expected):
     assert_user_error(invoke("shape", "import", BENNU_RADAR.resolved_path(), *args, "--out-dir", tmp_path), expected)
     assert not list(tmp_path.iterdir())

@@ -30,7 +30,25 @@ from gnc_meta.pipeline import (
 console = Console()
 err_console = Console(stderr=True)
 
-RESULTS_DIR = typer.Option(Path("results"), "--results-dir", help="Where results, tables and checkpoints live.")
+class Refused:
+    """An option value refused while typer parsed it, reported by user_errors in one line (a
+    parser's own error would be typer's multi-line box)."""
+
+    def __init__(self, message: str):
+        self.message = message
+
+
+def _results_dir(text) -> Path | Refused:
+    from gnc_meta.common.io import check_dir_option
+
+    try:
+        return Path(check_dir_option(str(text), "--results-dir"))
+    except UserError as exc:
+        return Refused(str(exc))
+
+
+RESULTS_DIR = typer.Option(Path("results"), "--results-dir", parser=_results_dir, metavar="DIR",
+                           help="Where results, tables and checkpoints live.")
 
 
 def user_errors(fn):
@@ -39,6 +57,9 @@ def user_errors(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
+            refused = [value for value in kwargs.values() if isinstance(value, Refused)]
+            if refused:
+                raise UserError(refused[0].message)
             return fn(*args, **kwargs)
         except UserError as exc:
             # escape: a message may quote text in [brackets] (a path, a library's error), not markup

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import unicodedata
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterator
@@ -48,6 +49,42 @@ def _reason(exc: BaseException) -> str:
     """Why an I/O call failed, on one line (torch's messages can run to several)."""
     text = getattr(exc, "strerror", None) or str(exc).strip() or type(exc).__name__
     return text.splitlines()[0]
+
+
+NAME_MAX_BYTES = 255  # the longest file or directory name Linux, macOS and Windows file systems take
+
+
+def control_characters(text: str) -> list[str]:
+    """The control characters (newline, tab, escape, ...) in `text`, as repr()s."""
+    return sorted({repr(c) for c in text if unicodedata.category(c) == "Cc"})
+
+
+def check_file_name(name: str, what: str, suffix: str = "") -> str:
+    """A name that becomes the file NAME+suffix: not empty, no folder, not hidden, no control
+    character, short enough for NAME+suffix's temporary to be a file name."""
+    if not name or "/" in name or name.startswith("."):
+        raise UserError(f"{what} must be a plain file name, got {name!r}")
+    if control_characters(name):
+        raise UserError(f"{what} must not hold control characters ({', '.join(control_characters(name))}), "
+                        f"got {name!r}")
+    # atomic_write's temporary, .NAME+suffix.<8 random>.tmp, is the longest name it becomes
+    most = NAME_MAX_BYTES - len(os.fsencode(f".{suffix}.12345678{TMP_SUFFIX}"))
+    if len(os.fsencode(name)) > most:
+        raise UserError(f"{what} is {len(os.fsencode(name))} bytes long, more than the {most} its files' names "
+                        f"leave room for (a name is at most {NAME_MAX_BYTES} bytes); choose a shorter one")
+    return name
+
+
+def check_dir_option(path: str, option: str) -> str:
+    """The text of a directory option (--results-dir): not empty (it would mean the current
+    directory) and no component longer than a file name may be."""
+    if not path.strip():
+        raise UserError(f"{option} must name a directory, got {path!r} (pass {option} . for the current one)")
+    for part in Path(path).parts:
+        if len(os.fsencode(part)) > NAME_MAX_BYTES:
+            raise UserError(f"{option}: the component {part[:20]}... is {len(os.fsencode(part))} bytes long, more "
+                            f"than a directory name may be ({NAME_MAX_BYTES})")
+    return path
 
 
 def ensure_dir(path: Path) -> Path:

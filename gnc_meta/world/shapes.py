@@ -75,8 +75,7 @@ def import_shape(source: Path, out_dir: Path, name: str | None = None, units: st
         raise UserError(f"--radius-m must be a positive number of metres, got {radius_m:g}")
     source = Path(source)
     name = name or source.stem
-    if not name or "/" in name or name.startswith("."):
-        raise UserError(f"--name must be a plain file name, got {name!r}")
+    io.check_file_name(name, "--name", ".json")  # NAME.obj and NAME.json
     dst = out_dir / f"{name}.obj"
     if dst.exists() and not force:
         raise UserError(f"{dst} exists; pass --force to replace it or --name to choose another name")
