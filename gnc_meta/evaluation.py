@@ -12,7 +12,6 @@ front, and a batch that does not fit is refused with the largest one that would.
 from __future__ import annotations
 
 import gzip
-import math
 import os
 import resource
 import time
@@ -38,32 +37,11 @@ from gnc_meta.sim.casters import height_above_surface
 from gnc_meta.sim.lander import OUTCOME_NAMES, LanderSim
 from gnc_meta.sim.reward import TERM_NAMES
 from gnc_meta.sim.spec import LanderSpec
-
-# Memory of one test episode, measured (peak RSS over 20,000 to 200,000 episodes): about
-# 2.2 kB of state and results, plus the stored path of the path-angle glideslope.
-BASE_BYTES_PER_EPISODE = 4_000
-PATH_BYTES_PER_STEP = 3 * 8  # one float64 position per navigation step
-
-
-class TooManyEpisodes(UserError, MemoryError):
-    pass
-
+from gnc_meta.sim.spec import (  # noqa: F401  (here too: where evaluation's callers look)
+    BASE_BYTES_PER_EPISODE, PATH_BYTES_PER_STEP, TooManyEpisodes, bytes_per_episode, check_memory)
 
 class NonFiniteAction(UserError, ArithmeticError):
     pass
-
-
-def bytes_per_episode(spec: LanderSpec) -> int:
-    if not spec.stores_path:
-        return BASE_BYTES_PER_EPISODE
-    steps = math.ceil(spec.termination.time_limit_s / spec.integration.nav_period_s) + 2  # as LanderSim.path
-    return BASE_BYTES_PER_EPISODE + PATH_BYTES_PER_STEP * steps
-
-
-def check_memory(spec: LanderSpec, episodes: int) -> None:
-    """Refuse a batch that cannot fit in memory, before allocating anything."""
-    io.check_memory(episodes, bytes_per_episode(spec), "test episodes", "use at most about {most:,} episodes",
-                    TooManyEpisodes)
 
 
 def checked_action(controller: Controller, action: torch.Tensor) -> torch.Tensor:

@@ -238,6 +238,26 @@ def test_bad_input_is_one_line_and_exit_2(args, says, tmp_path):
     assert not any(tmp_path.iterdir())  # nothing written
 
 
+@pytest.mark.parametrize("dry_run", [[], ["--dry-run"]])
+def test_too_many_eval_episodes_are_refused_before_ray_starts(tmp_path, monkeypatch, dry_run):
+    """Issue 37: --eval-episodes 100000000 started Ray and failed in the worker (and a dry run
+    planned it as 443.5 h); now the memory check refuses it in one line, Ray never started."""
+    from gnc_meta.common import io
+
+    monkeypatch.setattr(io, "available_memory_bytes", lambda: 16 * 2**30)
+
+    def no_ray(*args, **kwargs):
+        raise AssertionError("Ray was started")
+
+    monkeypatch.setattr(cluster, "start", no_ray)
+    result = runner.invoke(app, ["reproduce", SMALL.name, "--eval-episodes", str(10**8), *dry_run,
+                                 "--results-dir", str(tmp_path)])
+    assert result.exit_code == 2, (result.output, result.exception)
+    assert "100,000,000 test episodes" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.output
+    assert not any(tmp_path.iterdir())
+
+
 def test_dry_run_lists_the_trainings_of_new_seeds(tmp_path):
     result = runner.invoke(app, ["reproduce", SMALL.name, "--seeds", "1,2", "--dry-run", "--results-dir", str(tmp_path)])
     assert result.exit_code == 0, result.output

@@ -65,6 +65,10 @@ def reproduce(
     if episodes is not None:
         positive("--episodes", episodes)
     positive("--eval-episodes", eval_episodes)
+    from gnc_meta.sim.spec import check_memory  # torch-free: before a dry run's plan and before Ray starts
+
+    for name in names:
+        check_memory(experiments.get_variant(name).sim, eval_episodes)
     if workers is not None:
         positive("--workers", workers)
         if address:

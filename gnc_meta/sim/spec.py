@@ -10,9 +10,12 @@ and is listed in docs/fidelity.md.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from gnc_meta.common import io
+from gnc_meta.common.errors import UserError
 from gnc_meta.sim.sensors import AltimeterSpec, StateFeatures
 
 if TYPE_CHECKING:
@@ -337,3 +340,28 @@ def upgrade_observation_json(observation: dict) -> dict:
         if isinstance(surface, dict) and "mean_radius_m" in surface:  # a MeshSurface
             observation["surface"] = {**surface, "top_clearance_m": surface.get("top_clearance_m")}
     return observation
+
+
+# ----- memory of a test batch (torch-free: reproduce checks it before Ray starts) -----
+
+# Memory of one test episode, measured (peak RSS over 20,000 to 200,000 episodes): about
+# 2.2 kB of state and results, plus the stored path of the path-angle glideslope.
+BASE_BYTES_PER_EPISODE = 4_000
+PATH_BYTES_PER_STEP = 3 * 8  # one float64 position per navigation step
+
+
+class TooManyEpisodes(UserError, MemoryError):
+    pass
+
+
+def bytes_per_episode(spec: LanderSpec) -> int:
+    if not spec.stores_path:
+        return BASE_BYTES_PER_EPISODE
+    steps = math.ceil(spec.termination.time_limit_s / spec.integration.nav_period_s) + 2  # as LanderSim.path
+    return BASE_BYTES_PER_EPISODE + PATH_BYTES_PER_STEP * steps
+
+
+def check_memory(spec: LanderSpec, episodes: int) -> None:
+    """Refuse a batch that cannot fit in memory, before allocating anything."""
+    io.check_memory(episodes, bytes_per_episode(spec), "test episodes", "use at most about {most:,} episodes",
+                    TooManyEpisodes)
