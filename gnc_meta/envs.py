@@ -133,6 +133,18 @@ def _check_options(options: dict[str, Any] | None) -> dict[str, Any] | None:
     return state
 
 
+def initial_state_ranges(spec: LanderSpec) -> dict[str, tuple[float, float]]:
+    """The [low, high] each value (each component) of an initial_state key may take: the mass
+    from the dry mass to 10 nominal wet masses; the others wide enough for any experiment's
+    draws and any what-if, narrow enough that nothing absurd reaches the policy (a 1e-30 kg
+    lander gave observations near 1e32)."""
+    vehicle = spec.vehicle
+    return {"r": (-1e7, 1e7), "v": (-1e4, 1e4), "env_accel": (-100.0, 100.0), "thrust_scale": (0.0, 10.0),
+            "bias_r": (-10.0, 10.0), "bias_v": (-10.0, 10.0), "omega": (-1.0, 1.0),
+            "m": (vehicle.dry_mass_kg, 10.0 * vehicle.nominal_wet_mass_kg),
+            "asteroid_mass_kg": (0.0, 1e21)}  # 0: no asteroid gravity (exp6-authors)
+
+
 def apply_initial_state(rows: Rows, state: dict[str, Any], spec: LanderSpec) -> None:
     """Overwrite the draws of freshly sampled `rows` (N rows) with the values in `state`,
     in place, and restart their state from the draws.
@@ -145,6 +157,7 @@ def apply_initial_state(rows: Rows, state: dict[str, Any], spec: LanderSpec) -> 
     same seed would have them."""
     n = len(rows)
     fields = {f.metadata["key"]: f for f in sim_state.draws(spec)}
+    ranges = initial_state_ranges(spec)
     values = {}
     for key, value in state.items():
         if key not in fields:
@@ -162,9 +175,12 @@ def apply_initial_state(rows: Rows, state: dict[str, Any], spec: LanderSpec) -> 
             raise ValueError(f"initial_state[{key!r}] must have shape {want}, got {tuple(arr.shape)}")
         if not bool(torch.isfinite(arr).all()):
             raise ValueError(f"initial_state[{key!r}] must be finite, got {value!r}")
+        low, high = ranges[key]
+        if not bool(((arr >= low) & (arr <= high)).all()):
+            unit = fields[key].metadata["unit"]
+            raise ValueError(f"initial_state[{key!r}] ({fields[key].metadata['doc']}) must be from {low:g} to "
+                             f"{high:g} {unit}{' per component' if shape else ''}, got {value!r}")
         values[key] = arr.to(dtype=rows.state.r.dtype, device=rows.state.r.device).clone()
-    if "m" in values and bool((values["m"] <= 0).any()):
-        raise ValueError(f"initial_state['m'] must be positive, got {state['m']!r}")
     for key, arr in values.items():
         setattr(rows.params, fields[key].name, arr)
     sim_state.derive(rows.params, spec)

@@ -12,8 +12,9 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 from gnc_meta import experiments
-from gnc_meta.envs import (TERMINAL_KEYS, LanderEnv, LanderVectorEnv, env_id, make_env,
+from gnc_meta.envs import (TERMINAL_KEYS, LanderEnv, LanderVectorEnv, env_id, initial_state_ranges, make_env,
                            make_vector_env, register_envs)
+from gnc_meta.sim import state as sim_state
 from gnc_meta.guidance.drdv import DrdvController
 from gnc_meta.sim.shaping import target_velocity
 
@@ -132,10 +133,38 @@ def test_bad_reset_options():
         env.reset(options={"initial_state": {"r": [0.0, 1.0]}})
     with pytest.raises(ValueError, match="unknown reset option"):
         env.reset(options={"initial": {}})
-    with pytest.raises(ValueError, match="positive"):
+    with pytest.raises(ValueError, match=r"initial_state\['m'\].*from 200 to 20000 kg"):
         env.reset(options={"initial_state": {"m": 0.0}})
     with pytest.raises(RuntimeError):
         make_env("mars").step(np.zeros(3, dtype=np.float32))
+
+
+@pytest.mark.parametrize("name, key, value, says", [
+    ("mars", "m", 1e-30, "from 200 to 20000 kg"),  # issue 37: accepted, observations near 1e32
+    ("mars", "m", 1e9, "from 200 to 20000 kg"), ("mars", "m", 150.0, "from 200"),  # below the dry mass
+    ("mars", "r", [0.0, 0.0, 1e9], "from -1e+07 to 1e+07 m per component"),
+    ("mars", "v", [0.0, 0.0, -1e5], "from -10000 to 10000 m/s"),
+    ("mars", "env_accel", [0.0, 0.0, -1e3], "env_accel"), ("exp1", "thrust_scale", [1.0, -1.0, 1.0], "from 0 to 10"),
+    ("exp4", "bias_r", [100.0, 0.0, 0.0], "bias_r"), ("asteroid", "omega", [0.0, 0.0, 5.0], "rad/s"),
+    ("asteroid", "asteroid_mass_kg", -1.0, "asteroid_mass_kg"), ("asteroid", "asteroid_mass_kg", 1e30, "1e+21 kg"), ("asteroid", "m", 100.0, "from 400 to 5000 kg"),
+])
+def test_reset_options_out_of_range_are_refused_naming_the_option_and_range(name, key, value, says):
+    env = make_env(name)
+    with pytest.raises(ValueError, match=rf"initial_state\['{key}'\]") as refused:
+        env.reset(seed=0, options={"initial_state": {key: value}})
+    assert says in str(refused.value)
+    assert env.sim is None  # nothing started
+
+
+def test_drawn_episodes_are_inside_the_reset_ranges():
+    """The experiments' own draws are valid resets (initial_state_of replays them): the ranges refuse none."""
+    for name in ("mars", "exp1", "exp2", "exp4", "mars-gravity", "asteroid", "exp5"):
+        env = make_vector_env(name, 512)
+        env.reset(seed=0)
+        ranges = initial_state_ranges(env.lander_spec)
+        for key, f in {f.metadata["key"]: f for f in sim_state.draws(env.lander_spec)}.items():
+            drawn = getattr(env.sim.rows.params, f.name)
+            assert bool(((drawn >= ranges[key][0]) & (drawn <= ranges[key][1])).all()), (name, key)
 
 
 def test_drdv_lands_nominal_mars():
