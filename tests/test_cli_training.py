@@ -45,6 +45,13 @@ def test_run_writes_everything(ran):
     assert manifest["experiment"] == "mars" and manifest["policy"] == "mlp"
     assert manifest["updates"] == 1 and manifest["episodes"] == 30
     assert manifest["train"]["recurrent"] is False
+    # Issue 37: the training's and the evaluation's manifests both record the CPU model and the
+    # instruction set torch's kernels use (another kind of CPU changes the last bits).
+    from gnc_meta.common import io
+
+    for name in ("train_manifest.json", "manifest.json"):
+        environment = json.loads((out / name).read_text())["environment"]
+        assert environment["cpu"] == io.cpu_model() and environment["torch_cpu_capability"], (name, environment)
     curve = pd.read_csv(out / "learning_curve.csv")
     assert len(curve) == 1 and curve["update"].tolist() == [1]
     table = pd.read_csv(results / "mars" / "table.csv")
