@@ -45,6 +45,13 @@ def test_run_writes_everything(ran):
     assert manifest["experiment"] == "mars" and manifest["policy"] == "mlp"
     assert manifest["updates"] == 1 and manifest["episodes"] == 30
     assert manifest["train"]["recurrent"] is False
+    # Issue 37: the training's and the evaluation's manifests both record the CPU model and the
+    # instruction set torch's kernels use (another kind of CPU changes the last bits).
+    from gnc_meta.common import io
+
+    for name in ("train_manifest.json", "manifest.json"):
+        environment = json.loads((out / name).read_text())["environment"]
+        assert environment["cpu"] == io.cpu_model() and environment["torch_cpu_capability"], (name, environment)
     curve = pd.read_csv(out / "learning_curve.csv")
     assert len(curve) == 1 and curve["update"].tolist() == [1]
     table = pd.read_csv(results / "mars" / "table.csv")
@@ -102,6 +109,21 @@ def test_train_gru_then_plot(tmp_path):
 def test_bad_input(tmp_path, args, needles):
     assert_user_error(invoke(*args, "--results-dir", tmp_path), *needles)
     assert not (tmp_path / "mars" / "mlp" / "checkpoint.pt").exists()
+
+
+@pytest.mark.parametrize("command, experiment, longest", [
+    ("train", "exp1", 501), ("run", "exp1", 501), ("plot", "exp1", 501), ("train", "exp6", 835)])
+@pytest.mark.parametrize("how", ["--steps", "--policy"])
+def test_an_unroll_beyond_the_longest_episode_is_refused_before_any_work(tmp_path, command, experiment, longest, how):
+    """Issue 37: --steps 100000000 allocated 56 GB, tracebacked and left an empty gru100000000/;
+    now one line naming the experiment's longest episode, and no directory written."""
+    results = tmp_path / "results"
+    option = ["--steps", 10 ** 8] if how == "--steps" else ["--policy", f"gru{10 ** 8}"]
+    assert_user_error(invoke(command, experiment, *option, "--results-dir", results),
+                      f"{10 ** 8:,}", f"{longest:,} navigation steps")
+    assert not results.exists()
+    # The longest unroll itself is accepted (plot then asks for the missing learning curve).
+    assert_user_error(invoke("plot", experiment, "--steps", longest, "--results-dir", results), "learning curve")
 
 
 def test_resume_with_nothing_to_resume(tmp_path):

@@ -5,6 +5,7 @@ import only this module of the command line (main.py imports them)."""
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -29,7 +30,25 @@ from gnc_meta.pipeline import (
 console = Console()
 err_console = Console(stderr=True)
 
-RESULTS_DIR = typer.Option(Path("results"), "--results-dir", help="Where results, tables and checkpoints live.")
+class Refused:
+    """An option value refused while typer parsed it, reported by user_errors in one line (a
+    parser's own error would be typer's multi-line box)."""
+
+    def __init__(self, message: str):
+        self.message = message
+
+
+def _results_dir(text) -> Path | Refused:
+    from gnc_meta.common.io import check_dir_option
+
+    try:
+        return Path(check_dir_option(str(text), "--results-dir"))
+    except UserError as exc:
+        return Refused(str(exc))
+
+
+RESULTS_DIR = typer.Option(Path("results"), "--results-dir", parser=_results_dir, metavar="DIR",
+                           help="Where results, tables and checkpoints live.")
 
 
 def user_errors(fn):
@@ -38,6 +57,9 @@ def user_errors(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
+            refused = [value for value in kwargs.values() if isinstance(value, Refused)]
+            if refused:
+                raise UserError(refused[0].message)
             return fn(*args, **kwargs)
         except UserError as exc:
             # escape: a message may quote text in [brackets] (a path, a library's error), not markup
@@ -91,8 +113,26 @@ def progress() -> Progress:
                     TextColumn("episodes"), TimeElapsedColumn(), console=console, transient=False)
 
 
-def resolve_policy(policy: Optional[str], steps: Optional[int]):
-    """--policy mlp|gru|drdv with --steps T -> PolicyId (None: no policy chosen)."""
+def max_unroll(spec) -> int:
+    """The longest GRU unroll worth having: an episode's most navigation steps (the time limit over
+    the navigation period, plus the first step). A longer unroll trains the same policy as this
+    one (every episode is one chunk) but pads every rollout to T steps: 10^8 steps would need
+    tens of GB before the first update."""
+    sim = spec.sim
+    return math.ceil(sim.termination.time_limit_s / sim.integration.nav_period_s - 1e-9) + 1
+
+
+def resolve_policy(policy: Optional[str], steps: Optional[int], spec=None):
+    """--policy mlp|gru|drdv with --steps T -> PolicyId (None: no policy chosen); with `spec`,
+    a T beyond the experiment's longest episode (max_unroll) is refused."""
+    pid = _resolve_policy(policy, steps)
+    if spec is not None and pid is not None and pid.kind == "gru" and pid.steps > max_unroll(spec):
+        raise UserError(f"--steps {pid.steps:,} is longer than {spec.name}'s longest episode, {max_unroll(spec):,} "
+                        f"navigation steps; use --steps {max_unroll(spec):,} or less")
+    return pid
+
+
+def _resolve_policy(policy: Optional[str], steps: Optional[int]):
     from gnc_meta.guidance.catalog import PolicyId, parse_policy
 
     if steps is not None and steps < 1:
