@@ -177,9 +177,10 @@ def evaluate(spec: LanderSpec, controller: Controller, episodes: int, seed: int,
     return Evaluation(df, summarize(df), wall, steps)
 
 
-def save(result: Evaluation, out_dir: Path, config: dict) -> None:
+def save(result: Evaluation, out_dir: Path, config: dict, locked: bool = False) -> None:
     """Write episodes, summary and manifest under `out_dir` as one set (io.write_set: the
-    summary, which marks a row as evaluated, goes last), holding the directory's lock."""
+    summary, which marks a row as evaluated, goes last), holding the directory's lock
+    (`locked`: the caller holds it already, for the whole evaluation)."""
     io.ensure_dir(out_dir)
     # gzip.compress stores no file name or time, so the same episodes give the same bytes.
     csv_text = io.csv_text(result.episodes, float_format="%.6g")
@@ -194,6 +195,9 @@ def save(result: Evaluation, out_dir: Path, config: dict) -> None:
     }
     manifest = io.manifest("evaluate", config, timing, {EPISODES_FILE: episodes_gz, SUMMARY_FILE: summary_text})
     files = {EPISODES_FILE: episodes_gz, MANIFEST_FILE: io.json_text(manifest).encode(), SUMMARY_FILE: summary_text}
+    if locked:
+        io.write_set(out_dir, files, marker=SUMMARY_FILE)
+        return
     with io.dir_lock(out_dir):
         io.write_set(out_dir, files, marker=SUMMARY_FILE)
 

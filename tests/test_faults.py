@@ -809,3 +809,22 @@ def test_ctrl_c_says_what_was_saved(tmp_path, monkeypatch):
     result = invoke("train", SPEC.name, "--policy", "mlp", "--results-dir", tmp_path)
     assert result.exit_code == 130 and "checkpoint saved at update 7" in result.stderr
     assert f"gnc-meta train {SPEC.name} --policy mlp --resume --results-dir {tmp_path}" in " ".join(result.stderr.split())
+
+
+def test_an_evaluation_holds_its_rows_lock_from_the_start(tmp_path, evaluated, monkeypatch):
+    """A second command on a row is refused at once, not after its episodes have run; the
+    command that holds the lock writes its own result set under it."""
+    import shutil
+
+    results = tmp_path / "r"
+    shutil.copytree(evaluated, results)
+    out = results / DRDV_SPEC.name / "drdv"
+
+    def never(*args, **kwargs):
+        raise AssertionError("the episodes ran although the row was in use")
+
+    with monkeypatch.context() as patch, io.dir_lock(out):
+        patch.setattr(evaluation, "evaluate", never)
+        assert_user_error(invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 20, "--results-dir", results),
+                          "in use")
+    assert_ok(invoke("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 20, "--results-dir", results))

@@ -47,6 +47,14 @@ def evaluate_row(spec: ExperimentSpec, policy: PolicyId, episodes: int, seed: in
     and write episodes.csv.gz, summary.json and manifest.json to its seed directory; with
     `test_noise`, act with the policy's exploration noise (evaluation.TEST_NOISE_SEED_OFFSET)
     and write them to its test-noise/ directory (layout.test_dir)."""
+    out_dir = io.ensure_dir(layout.test_dir(results_dir, spec.name, policy.name, train_seed, test_noise))
+    with io.dir_lock(out_dir):  # held from the start: a second command on the row is refused at once
+        return _evaluate_row(spec, policy, episodes, seed, results_dir, controller, train_seed, on_step, extra,
+                             test_noise, out_dir)
+
+
+def _evaluate_row(spec, policy, episodes, seed, results_dir, controller, train_seed, on_step, extra, test_noise,
+                  out_dir) -> evaluation.Evaluation:
     from gnc_meta.controllers import load_controller, policy_path
 
     controller = controller or load_controller(spec, policy, results_dir, train_seed)
@@ -64,7 +72,7 @@ def evaluate_row(spec: ExperimentSpec, policy: PolicyId, episodes: int, seed: in
         config["policy_file"] = {"path": str(path), "sha256": io.sha256(path.read_bytes())}
     elif getattr(controller, "source", None):  # an external agent (gnc_meta.guidance.external)
         config["policy_file"] = controller.source
-    evaluation.save(result, layout.test_dir(results_dir, spec.name, policy.name, train_seed, test_noise), config)
+    evaluation.save(result, out_dir, config, locked=True)
     return result
 
 
