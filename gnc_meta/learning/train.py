@@ -78,23 +78,24 @@ class TrainResult:
     curve: pd.DataFrame
 
 
-def started_update(results_dir: Path, spec: ExperimentSpec, policy: PolicyId, seed: int) -> int | None:
-    """The update the checkpoint of this row and seed holds; None without a readable one."""
+def _saved_count(results_dir: Path, spec: ExperimentSpec, policy: PolicyId, seed: int, read) -> int | None:
+    """read(checkpoint) as an int, for the checkpoint of this row and seed; None without a readable one."""
     path = layout.seed_dir(results_dir, spec.name, policy.name, seed) / CHECKPOINT_FILE
     try:
-        return int(load_checkpoint(path)["update"])
+        return int(read(load_checkpoint(path)))
     except (CheckpointError, KeyError, TypeError, ValueError):
         return None
+
+
+def started_update(results_dir: Path, spec: ExperimentSpec, policy: PolicyId, seed: int) -> int | None:
+    """The update the checkpoint of this row and seed holds; None without a readable one."""
+    return _saved_count(results_dir, spec, policy, seed, lambda state: state["update"])
 
 
 def started_budget(results_dir: Path, spec: ExperimentSpec, policy: PolicyId, seed: int) -> int | None:
     """The training budget (episodes) that the checkpoint of this row and seed was started
     with: what a resume without --episodes continues to. None without a readable checkpoint."""
-    path = layout.seed_dir(results_dir, spec.name, policy.name, seed) / CHECKPOINT_FILE
-    try:
-        return int(load_checkpoint(path)["identity"]["train"]["episodes"])
-    except (CheckpointError, KeyError, TypeError, ValueError):
-        return None
+    return _saved_count(results_dir, spec, policy, seed, lambda state: state["identity"]["train"]["episodes"])
 
 
 def load_checkpoint(path: Path) -> dict:
