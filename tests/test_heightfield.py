@@ -199,7 +199,7 @@ def test_spec_refuses_an_unknown_model():
 def test_compiled_plane_stack_picks_the_same_plane_as_the_torch_path():
     """The numba kernel and the (rays, planes) tensor path agree range for range on rough
     terrain (random hills, so ties and nearby planes occur), including the map's edges."""
-    fast = surface(hills(), model="fast")
+    fast = surface(hills(), model="fast", target=(0.3, -0.7, 0.1))  # a target frame off the DTM's
     origins, d = random_rays(3000, 4, seed=5, low=(-100.0, -100.0, 150.0), high=(1100.0, 1100.0, 900.0))
     results = []
     for use_kernel in (True, False):
@@ -209,6 +209,16 @@ def test_compiled_plane_stack_picks_the_same_plane_as_the_torch_path():
     assert torch.equal(hit_kernel, hit_torch)
     assert torch.equal(r_kernel, r_torch)
     assert hit_kernel.any() and (r_kernel[hit_kernel] > 0).any()
+    # and ray by ray in the DTM frame, with the inside-the-map flag (altimeter accuracy reads it)
+    o = (origins + torch.tensor(fast.spec.target_m))[:, None, :].expand_as(d).reshape(-1, 3).double()
+    details = []
+    for use_kernel in (True, False):
+        fast.use_kernel = use_kernel
+        details.append(fast.fast_detail(o, d.reshape(-1, 3).double()))
+    for a, b in zip(*details):
+        assert torch.equal(a, b)
+    inside = details[0][2]
+    assert inside.any() and not inside.all()  # both the map and the middle-plane fallback occur
 
 
 @pytest.mark.skipif(not plane_stack.available(), reason="numba is not installed")

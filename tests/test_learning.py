@@ -376,3 +376,37 @@ def test_gru_init_is_part_of_a_gru_runs_identity_only():
         legacy = run_identity(spec, pid, config_for(pid, 300, spec), 0)
         del legacy["train"]["gru_init"]  # written before the field existed: trained stacked
         assert same_run(legacy, new, ignore_budget=False)
+
+
+def test_trimmed_chunks_train_as_the_padded_ones(monkeypatch):
+    """TrainConfig.trim_chunks: the groups hold every running step once, in fewer padded steps,
+    and an update on them gives the padded update's statistics and weights to float tolerance."""
+    monkeypatch.setattr(ppo, "TRIM_GROUP_COST_STEPS", 0)  # cut whatever it saves, on this small batch
+    spec = next(iter(experiments.REGISTRY.values()))
+    make_sim = ppo.lander_factory(spec.training_sim)
+    T = 40
+    rollout = None
+    agents = []
+    for trim in (False, True):
+        torch.manual_seed(0)
+        agent = PPO(spec.training_sim.obs_dim, 3, TrainConfig(unroll_steps=T, policy_epochs=4, value_epochs=4,
+                                                             trim_chunks=trim))
+        if rollout is None:
+            rollout, raw = collect(make_sim, agent.policy, agent.scaler, 8,
+                                   torch.Generator().manual_seed(1), torch.Generator().manual_seed(2), T)
+        agent.scaler.update(raw)
+        agents.append(agent)
+    data = agents[1]._chunks(rollout)
+    groups = ppo.trimmed(data)
+    assert len(groups) == ppo.TRIM_MAX_GROUPS  # eight episodes of different lengths: their last chunks are short
+    assert sum(int(g.mask.sum()) for g in groups) == int(data.mask.sum()) == rollout.steps
+    assert sum(g.mask.numel() for g in groups) < data.mask.numel()
+    for g in groups:  # each group cut to its longest chunk, and every chunk's steps a prefix
+        assert bool((g.mask[:, -1] == 1).any()) and bool((g.mask[:, 1:] <= g.mask[:, :-1]).all())
+    padded, cut = (agent.update(rollout) for agent in agents)
+    assert padded.policy_epochs == cut.policy_epochs
+    for field in ("kl", "value_loss", "explained_variance"):
+        assert getattr(cut, field) == pytest.approx(getattr(padded, field), rel=1e-4, abs=1e-7)
+    for net in ("policy", "value"):
+        a, b = (agent.state_dict()[net] for agent in agents)
+        assert all(torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-6) for k in a)

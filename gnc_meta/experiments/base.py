@@ -60,6 +60,9 @@ class ExperimentSpec:
     # as the policy). The paper is silent; the policy alone is deployed, so tests never need it.
     critic_input: str = POLICY_OBSERVATION
     critic_recurrent: bool | None = None
+    # Train on chunks cut to the steps their episodes ran (TrainConfig.trim_chunks): faster, and
+    # equal to float tolerance. Off where committed rows were trained without it.
+    trim_chunks: bool = False
     # The test modes its tables report (tables.TEST_MODES): the paper's deterministic mean, and
     # "noise", the policy's exploration noise (exp6: REFERENCE asks for both).
     test_modes: tuple[str, ...] = ("deterministic",)

@@ -50,6 +50,7 @@ EXP3 = ExperimentSpec(
     policies=("mlp", "gru1", "gru20", "gru120", "gru200"),
     reproduces="Experiment 3 tables (exp3_pos, exp3_vel); the altimeter table: gnc-meta altimeter-accuracy",
     train_episodes=90_000,  # REFERENCE: 90 000 episodes
+    trim_chunks=True,  # retrained under issue 33 anyway: the faster update (TrainConfig.trim_chunks)
     paper=paper_tables(
         "Experiment 3",
         position_m={"mlp": (131, 101, 796), "gru1": (114, 95, 1359), "gru20": (78, 41, 390),
@@ -79,6 +80,7 @@ EXP3_POINTING = ExperimentSpec(
     policies=("mlp", "gru1", "gru20", "gru60", "gru120"),
     reproduces="Experiment 3 target-pointing tables (exp3p_pos, exp3p_vel)",
     train_episodes=60_000,  # REFERENCE: 60 000 episodes
+    trim_chunks=True,
     paper=paper_tables(
         "Experiment 3 (Target Pointing)",
         position_m={"mlp": (3.3, 1.9, 108.6), "gru1": (3.3, 1.9, 108.6), "gru20": (0.3, 1.2, 116.0),
@@ -101,6 +103,7 @@ EXP3_POINTING_SOUTH = ExperimentSpec(
     policies=("mlp", "gru20", "gru60"),
     reproduces="none (the paper says only that performance degrades at a southern site)",
     train_episodes=60_000,
+    trim_chunks=True,
 )
 
 

@@ -84,6 +84,7 @@ EXP6 = ExperimentSpec(
     policies=("mlp", "gru1", "gru20", "gru60"),
     reproduces="Experiment 6 tables (exp6_pos, exp6_vel)",
     train_episodes=60_000,  # REFERENCE: exp6 trains on 60,000 episodes
+    trim_chunks=True,  # retrained under issue 34 anyway: the faster update (TrainConfig.trim_chunks)
     paper=paper_tables(
         "Experiment 6",
         position_m={"mlp": (8.4, 22.5, 1533.2), "gru1": (44.6, 167.4, 1018.0),
@@ -101,6 +102,7 @@ EXP6_RADAR = ExperimentSpec(
     policies=("gru60",),
     reproduces="none (beyond the paper: exp6's GRU-60 on a coarser shape model)",
     train_episodes=60_000,
+    trim_chunks=True,
     **EXP6_SILENT,
 )
 

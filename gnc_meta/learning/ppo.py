@@ -8,7 +8,9 @@ a mask of the steps each episode actually took.
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 import threading
 from dataclasses import dataclass, replace
 from typing import Callable, NamedTuple
@@ -86,6 +88,13 @@ class TrainConfig:
     critic_recurrent: bool | None = None
     """Whether the value network's layer 2 is a GRU; None: as the policy's. It is unrolled as
     the policy is (T = 1 for an MLP policy). The authors' exp6 critic is a GRU for every policy."""
+    trim_chunks: bool = False
+    """Train each update on the chunks cut to the steps their episodes ran, in a few groups of
+    similar lengths (`trimmed`), rather than on the full T-step chunks with the steps after each
+    episode's end masked out. The same loss and gradients, summed in another order, so equal to
+    float tolerance, not bit for bit: at T = 200 a third of exp3's padded batch is after the
+    episodes' ends. ExperimentSpec.trim_chunks sets it per experiment (on for the sensor
+    experiments; off for the Mars and asteroid rows, which keep the arithmetic they were trained with)."""
     checkpoint_every: int = 20
     """Write a checkpoint every this many updates (and at the end)."""
 
@@ -309,7 +318,8 @@ class ClipServo:
 @dataclass
 class Chunks:
     """A rollout cut into T-step chunks, batch first (the B chunks whose episode was
-    running at their first step): what one PPO update trains on."""
+    running at their first step): what one PPO update trains on, as one or more such groups
+    (`trimmed`). An episode's steps in a chunk are a prefix of it: a chunk's mask is 1 then 0."""
 
     obs: torch.Tensor  # (B, T, obs_dim) scaled observations
     critic_obs: torch.Tensor  # (B, T, d) what the value net sees (`obs` itself unless privileged)
@@ -319,6 +329,66 @@ class Chunks:
     target: torch.Tensor  # (B, T) value targets (discounted returns)
     h_pi: torch.Tensor | None  # (1, B, H) policy GRU state at each chunk's start (None: MLP)
     h_v: torch.Tensor | None  # (1, B, H) value GRU state at each chunk's start
+
+    def take(self, rows: torch.Tensor, steps: int) -> Chunks:
+        """The chunks `rows`, cut to their first `steps` steps."""
+        cut = lambda x: x[rows, :steps].contiguous()  # noqa: E731
+        hidden = lambda h: None if h is None else h[:, rows].contiguous()  # noqa: E731
+        return Chunks(obs=cut(self.obs), critic_obs=cut(self.critic_obs), action=cut(self.action),
+                      logp=cut(self.logp), mask=cut(self.mask), target=cut(self.target),
+                      h_pi=hidden(self.h_pi), h_v=hidden(self.h_v))
+
+
+TRIM_GROUP_COST_STEPS = 300
+"""What one more group costs (its own forward and backward calls each epoch), in padded steps of
+work: about 1 ms against about 3 us a step on this project's CPUs (benchmarks/bench_training.py)."""
+TRIM_MAX_GROUPS = 4
+
+
+def trimmed(data: Chunks) -> list[Chunks]:
+    """`data` as the groups `TrainConfig.trim_chunks` trains on: the full-length chunks, then the
+    shorter ones (at most one an episode: its last) sorted by length and split where that saves
+    more padded steps than a group costs; each group cut to its longest chunk. `[data]` when
+    cutting saves nothing."""
+    T = data.mask.shape[1]
+    lengths = data.mask.sum(1).long()
+    full = torch.nonzero(lengths == T).squeeze(-1)
+    short = torch.nonzero(lengths < T).squeeze(-1)
+    short = short[torch.argsort(lengths[short], descending=True, stable=True)]
+    ls = lengths[short].tolist()
+    # best[g][j]: least padded steps of short[:j] in g groups (a group [i, j) is ls[i] wide).
+    m = len(ls)
+    inf = float("inf")
+    best = [[0.0] + [inf] * m]
+    cut_at: list[list[int]] = [[0] * (m + 1)]
+    for g in range(1, TRIM_MAX_GROUPS):
+        row, where = [0.0] + [inf] * m, [0] * (m + 1)
+        for j in range(1, m + 1):
+            for i in range(j):
+                cost = best[g - 1][i] + (j - i) * ls[i] + TRIM_GROUP_COST_STEPS
+                if cost < row[j]:
+                    row[j], where[j] = cost, i
+        best.append(row)
+        cut_at.append(where)
+    groups = min(range(1, TRIM_MAX_GROUPS), key=lambda g: best[g][m]) if m else 0
+    steps = full.numel() * T + best[groups][m] - TRIM_GROUP_COST_STEPS * groups  # the groups' padded steps
+    extra_groups = groups + (full.numel() > 0) - 1
+    if steps + TRIM_GROUP_COST_STEPS * extra_groups >= (full.numel() + m) * T:
+        return [data]
+    pieces = [data.take(full, T)] if full.numel() else []
+    bounds, j = [], m
+    for g in range(groups, 0, -1):
+        i = cut_at[g][j]
+        bounds.append((i, j))
+        j = i
+    for i, j in reversed(bounds):
+        pieces.append(data.take(short[i:j], ls[i]))
+    return pieces
+
+
+def total(parts) -> torch.Tensor:
+    """The sum of per-group tensors; one group's own value unchanged (bit for bit as untrimmed)."""
+    return functools.reduce(operator.add, parts)
 
 
 @dataclass
@@ -400,14 +470,15 @@ class PPO:
             critic_obs = None if self.critic_scaler is None else self.critic_scaler(rollout.raw_privileged) * mask
             rollout = replace(rollout, obs=obs.to(rollout.obs.device), critic_obs=critic_obs)
         data = self._chunks(rollout)
-        mask, n = data.mask, data.mask.sum()
+        groups = trimmed(data) if cfg.trim_chunks else [data]
+        n = total(g.mask.sum() for g in groups)
 
         with torch.no_grad():
-            v_old, _ = self.value(data.critic_obs, data.h_v)
-        adv = data.target - v_old
-        a_mean = (adv * mask).sum() / n
-        a_std = (((adv - a_mean) ** 2 * mask).sum() / n).sqrt()
-        adv = (adv - a_mean) / (a_std + 1e-6)
+            v_old = [self.value(g.critic_obs, g.h_v)[0] for g in groups]
+        adv = [g.target - v for g, v in zip(groups, v_old)]
+        a_mean = total((a * g.mask).sum() for a, g in zip(adv, groups)) / n
+        a_std = (total(((a - a_mean) ** 2 * g.mask).sum() for a, g in zip(adv, groups)) / n).sqrt()
+        adv = [(a - a_mean) / (a_std + 1e-6) for a in adv]
 
         if concurrent:
             value_result: list = []
@@ -418,49 +489,52 @@ class PPO:
                 # spinning pool would then slow the next rollout. Use the caller's.
                 torch.set_num_threads(threads)
                 try:
-                    value_result.append(self._value_epochs(data, v_old))
+                    value_result.append(self._value_epochs(groups, v_old))
                 except BaseException as err:  # re-raised in the caller's thread
                     value_result.append(err)
 
             worker = threading.Thread(target=value_thread, name="ppo-value-epochs", daemon=True)
             worker.start()
-            kl, epochs = self._policy_epochs(data, adv)
+            kl, epochs = self._policy_epochs(groups, adv)
             worker.join()
             if isinstance(value_result[0], BaseException):
                 raise value_result[0]
             value_loss = value_result[0]
         else:
-            kl, epochs = self._policy_epochs(data, adv)
-            value_loss = self._value_epochs(data, v_old)
+            kl, epochs = self._policy_epochs(groups, adv)
+            value_loss = self._value_epochs(groups, v_old)
 
-        target = data.target
-        t_mean = (target * mask).sum() / n
-        t_var = (((target - t_mean) ** 2) * mask).sum() / n
-        r = target - v_old
-        r_var = (((r - (r * mask).sum() / n) ** 2) * mask).sum() / n
+        t_mean = total((g.target * g.mask).sum() for g in groups) / n
+        t_var = total((((g.target - t_mean) ** 2) * g.mask).sum() for g in groups) / n
+        r = [g.target - v for g, v in zip(groups, v_old)]
+        r_mean = total((x * g.mask).sum() for x, g in zip(r, groups)) / n
+        r_var = total((((x - r_mean) ** 2) * g.mask).sum() for x, g in zip(r, groups)) / n
         explained = float(1.0 - r_var / t_var.clamp_min(1e-12))
         return UpdateStats(kl, self.servo.clip, self.servo.lr_multiplier, epochs, value_loss, explained)
 
-    def _policy_epochs(self, data: Chunks, adv: torch.Tensor) -> tuple[float, int]:
+    def _policy_epochs(self, groups: list[Chunks], adv: list[torch.Tensor]) -> tuple[float, int]:
         """Clipped surrogate, early stop on KL, then the clip servo. Returns (KL, epochs run)."""
         cfg = self.cfg
-        mask, n = data.mask, data.mask.sum()
+        n = total(g.mask.sum() for g in groups)
         for group in self.policy_opt.param_groups:
             group["lr"] = self.base_policy_lr * self.servo.lr_multiplier * group["lr_scale"]
         eps = self.servo.clip
         kl, epochs = 0.0, 0
         for epoch in range(cfg.policy_epochs + 1):
-            mean, _ = self.policy(data.obs, data.h_pi)
-            logp = self.policy.log_prob(mean, data.action)
+            logps = [self.policy.log_prob(self.policy(g.obs, g.h_pi)[0], g.action) for g in groups]
             # KL of the policy as it stands (after `epoch` steps): one forward serves both.
             if epoch == 0 and cfg.rescale_before_update:
-                data.logp = logp.detach()  # the unchanged policy on the rescaled observations
-            kl = float(0.5 * (((logp.detach() - data.logp) ** 2) * mask).sum() / n)
+                for g, logp in zip(groups, logps):
+                    g.logp = logp.detach()  # the unchanged policy on the rescaled observations
+            kl = float(0.5 * total((((logp.detach() - g.logp) ** 2) * g.mask).sum()
+                                   for logp, g in zip(logps, groups)) / n)
             if epoch == cfg.policy_epochs or kl > cfg.kl_early_stop * cfg.kl_target:
                 break
-            ratio = torch.exp(logp - data.logp)
-            surrogate = torch.minimum(ratio * adv, ratio.clamp(1 - eps, 1 + eps) * adv)
-            loss = -(surrogate * mask).sum() / n
+            surrogate = []
+            for logp, g, a in zip(logps, groups, adv):
+                ratio = torch.exp(logp - g.logp)
+                surrogate.append((torch.minimum(ratio * a, ratio.clamp(1 - eps, 1 + eps) * a) * g.mask).sum())
+            loss = -total(surrogate) / n
             self.policy_opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.grad_norm_clip)
@@ -469,16 +543,18 @@ class PPO:
         self.servo.update(kl)
         return kl, epochs
 
-    def _value_epochs(self, data: Chunks, v_old: torch.Tensor) -> float:
+    def _value_epochs(self, groups: list[Chunks], v_old: list[torch.Tensor]) -> float:
         """Clipped squared error to the discounted returns. Returns the last epoch's loss."""
         cfg = self.cfg
-        mask, n, target = data.mask, data.mask.sum(), data.target
+        n = total(g.mask.sum() for g in groups)
         value_loss = 0.0
         for _ in range(cfg.value_epochs):
-            v, _ = self.value(data.critic_obs, data.h_v)
-            v_clipped = v_old + (v - v_old).clamp(-cfg.value_clip, cfg.value_clip)
-            err = torch.maximum((v - target) ** 2, (v_clipped - target) ** 2)
-            loss = (err * mask).sum() / n
+            errors = []
+            for g, old in zip(groups, v_old):
+                v, _ = self.value(g.critic_obs, g.h_v)
+                v_clipped = old + (v - old).clamp(-cfg.value_clip, cfg.value_clip)
+                errors.append((torch.maximum((v - g.target) ** 2, (v_clipped - g.target) ** 2) * g.mask).sum())
+            loss = total(errors) / n
             self.value_opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.value.parameters(), cfg.grad_norm_clip)

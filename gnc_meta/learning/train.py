@@ -58,7 +58,7 @@ def config_for(policy: PolicyId, episodes: int | None, spec: ExperimentSpec, **o
         raise UserError("DR/DV is not trained; use gnc-meta evaluate --policy drdv")
     fields = {"episodes": episodes or spec.train_episodes, "recurrent": policy.kind == "gru",
               "unroll_steps": policy.steps or 1, "critic_input": spec.critic_input,
-              "critic_recurrent": spec.critic_recurrent}
+              "critic_recurrent": spec.critic_recurrent, "trim_chunks": spec.trim_chunks}
     return TrainConfig(**(fields | overrides))
 
 

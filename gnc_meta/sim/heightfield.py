@@ -73,12 +73,18 @@ class HeightFieldSurface:
     # Eager inside a compiled rollout: gnc_meta.learning.compiled marks it so.
     def ray_cast(self, origins: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         n, k, _ = directions.shape
-        o = (origins + torch.tensor(self.spec.target_m, dtype=origins.dtype, device=origins.device))
-        o = o[:, None, :].expand(n, k, 3).reshape(-1, 3)  # (R, 3) DTM frame
-        d = directions.reshape(-1, 3)
-        cast = self.fast if self.spec.model == "fast" else self.exact
-        ranges, hit = cast(o.to(torch.float64), d.to(torch.float64))
+        if self.spec.model == "fast" and self._kernel_for(origins):
+            ranges, hit, _ = self._fast_kernel(origins, directions, self.spec.target_m)
+        else:
+            o = (origins + torch.tensor(self.spec.target_m, dtype=origins.dtype, device=origins.device))
+            o = o[:, None, :].expand(n, k, 3).reshape(-1, 3)  # (R, 3) DTM frame
+            d = directions.reshape(-1, 3)
+            cast = self.fast if self.spec.model == "fast" else self.exact
+            ranges, hit = cast(o.to(torch.float64), d.to(torch.float64))
         return ranges.to(origins.dtype).reshape(n, k), hit.reshape(n, k)
+
+    def _kernel_for(self, t: torch.Tensor) -> bool:
+        return self.use_kernel and t.device.type == "cpu"
 
     # ----- the paper's plane stack -------------------------------------------
     def fast(self, o: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -86,8 +92,19 @@ class HeightFieldSurface:
         ranges, hit, _ = self.fast_detail(o, d)
         return ranges, hit
 
+    def _fast_kernel(self, origins: torch.Tensor, d: torch.Tensor, offset: tuple[float, float, float]):
+        """`fast_detail` of beams d (N, K, 3) from origins + offset (N, 3) (the DTM frame), in one
+        numba call (sim/plane_stack.py): the torch path's ranges, without its ~30 operators a call."""
+        return plane_stack.cast(origins.to(torch.float64), offset, d.to(torch.float64),
+                                self.elevations("cpu", torch.float32), self.nx, self.ny, self.x0, self.y0,
+                                self.posting, self.planes, self.plane_lo, self.plane_mid,
+                                self.spec.plane_spacing_m, self.spec.max_range_m)
+
     def fast_detail(self, o: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`fast` and (R,) bool: every meeting point inside the map (False: the middle-plane fallback)."""
+        if self._kernel_for(o):
+            ranges, hit, inside = self._fast_kernel(o, d[:, None], (0.0, 0.0, 0.0))
+            return ranges[:, 0], hit[:, 0], inside[:, 0]
         step, p = self.spec.plane_spacing_m, self.planes
         hit = d[:, 2] != 0
         dz = torch.where(hit, d[:, 2], torch.ones_like(d[:, 2]))
@@ -111,11 +128,7 @@ class HeightFieldSurface:
         # rounding difference would need a meeting point within 1e-4 posts of a post boundary.
         flat = self.elevations(o.device, torch.float32)
         coords = [c.to(torch.float32) for c in (ax, bx, ay, by)]
-        if self.use_kernel and o.device.type == "cpu":  # streamed, about 5x faster (sim/plane_stack.py)
-            best = plane_stack.best_planes(*(c[rows] for c in coords), flat, self.nx, p, self.plane_lo, step)
-            t_best[rows] = t0[rows] + dt[rows] * best.to(o.dtype)
-        else:
-            self._best_planes_torch(coords, rows, flat, t0, dt, t_best)
+        self._best_planes_torch(coords, rows, flat, t0, dt, t_best)
         ranges = t_best.clamp(0.0, self.spec.max_range_m)
         return torch.where(hit, ranges, torch.full_like(ranges, math.inf)), hit, inside
 

@@ -186,15 +186,19 @@ class MeshCaster:
         origins = np.ascontiguousarray(origins, dtype=np.float64)
         directions = np.ascontiguousarray(directions, dtype=np.float64)
         if self.backend == "embree":
-            out = self._scene.run(origins.astype(np.float32), directions.astype(np.float32), output=1)
-            hit = out["primID"] >= 0
-            return np.where(hit, out["tfar"].astype(np.float64), np.inf), hit
+            return self._cast_embree(origins.astype(np.float32), directions.astype(np.float32))
         if self.backend == "torch":
             return self._cast_torch(torch.from_numpy(origins), torch.from_numpy(directions))
         ranges = np.full(len(origins), np.inf)
         locations, rays, _ = self._trimesh.intersects_location(origins, directions, multiple_hits=False)
         ranges[rays] = np.linalg.norm(locations - origins[rays], axis=1)
         return ranges, np.isfinite(ranges)
+
+    def _cast_embree(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`cast` of contiguous float32 rays (Embree's precision)."""
+        out = self._scene.run(origins, directions, output=1)
+        hit = out["primID"] >= 0
+        return np.where(hit, out["tfar"].astype(np.float64), np.inf), hit
 
     def _cast_torch(self, o: torch.Tensor, d: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
         """Moller-Trumbore, every ray against every facet, in chunks of rays. Its dot and cross
@@ -221,10 +225,16 @@ class MeshCaster:
     def ray_cast(self, origins: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """`Surface.ray_cast`: origins (N, 3) [m], unit directions (N, K, 3) -> ranges (N, K) [m], hit (N, K)."""
         n, k, _ = directions.shape
-        o = origins[:, None].expand(n, k, 3).reshape(-1, 3).detach().cpu().double().numpy()
-        ranges, hit = self.cast(o, directions.reshape(-1, 3).detach().cpu().double().numpy())
-        as_tensor = lambda a: torch.from_numpy(a.reshape(n, k)).to(origins.device)  # noqa: E731
-        return as_tensor(ranges).to(origins.dtype), as_tensor(hit)
+        if self.backend == "embree":  # straight to Embree's float32: a training step casts only 150 rays
+            as_rays = lambda t: t.detach().to("cpu", torch.float32).reshape(-1, 3).numpy()  # noqa: E731
+            ranges, hit = self._cast_embree(np.repeat(as_rays(origins), k, axis=0), as_rays(directions))
+        else:
+            o = origins[:, None].expand(n, k, 3).reshape(-1, 3).detach().cpu().double().numpy()
+            ranges, hit = self.cast(o, directions.reshape(-1, 3).detach().cpu().double().numpy())
+        ranges, hit = torch.from_numpy(ranges.reshape(n, k)), torch.from_numpy(hit.reshape(n, k))
+        if origins.device.type != "cpu":
+            ranges, hit = ranges.to(origins.device), hit.to(origins.device)
+        return ranges.to(origins.dtype), hit
 
     def height_above(self, points: torch.Tensor) -> torch.Tensor:
         """Height [m] of points (N, 3) above the mesh's topmost surface on their vertical
