@@ -155,7 +155,19 @@ def test_verify_reruns_an_evaluation_and_catches_a_changed_summary(tmp_path):
     summary.write_text(json.dumps(values, indent=2))
     with pytest.raises(RuntimeError, match=r"difference 2\.0e-03, in velocity_mps\.sigma; in the tables' cells "
                                            r"2\.0e-03, in velocity_mps\.sigma\); evaluated on "
-                                           rf"{re.escape(io.cpu_model())}, re-run on {re.escape(io.cpu_model())}"):
+                                           rf"{re.escape(io.cpu_model())}, re-run on {re.escape(io.cpu_model())}: "
+                                           "on the same kind of CPU"):
+        cluster.execute_step(verify.step, tmp_path)
+    # Evaluated on another kind of CPU: within the stated tolerance it is the same result, beyond it not.
+    manifest_path = layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.MANIFEST_FILE
+    manifest = json.loads(manifest_path.read_text())
+    manifest["environment"]["cpu"] = "Another CPU Model"
+    manifest_path.write_text(json.dumps(manifest))
+    note = cluster.execute_step(verify.step, tmp_path)["note"]
+    assert note.startswith("summary within the cross-CPU tolerance (0.05 relative") and "Another CPU Model" in note
+    values["velocity_mps"]["sigma"] *= 1.2
+    summary.write_text(json.dumps(values, indent=2))
+    with pytest.raises(RuntimeError, match=r"evaluated on Another CPU Model, .*beyond the cross-CPU tolerance"):
         cluster.execute_step(verify.step, tmp_path)
 
 

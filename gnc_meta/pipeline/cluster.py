@@ -29,6 +29,11 @@ TASK_RETRIES = 3  # a worker that dies (killed, out of memory) is replaced and i
 # A re-evaluated summary this close to the committed one is the same result: with the same episodes,
 # another CPU's numpy sums the 10,000 values in another order (about 1e-15 relative).
 ROUNDING = 1e-12
+# On another kind of CPU the float32 policy arithmetic (MKL's kernels and torch's vectorised ones
+# are chosen per CPU) moves the last bits of the actions, and the trajectories part from there:
+# re-evaluated on an AMD EPYC, the committed rows' table cells moved by at most 2.6e-2 relative,
+# most by under 1e-6 (docs/findings.md, "Another CPU"). Within this, another CPU's result is ours.
+CROSS_CPU_CELLS = 5e-2
 
 
 def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], None] = lambda _: None) -> dict:
@@ -80,7 +85,8 @@ def execute_step(step: plan.Step, results_dir: Path, report: Callable[[dict], No
 def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
     """Re-run a done evaluation in a scratch directory (with copies of the files it reads:
     the policy, or DR/DV's tuning) and check its summary.json against the one on disk: the same
-    bytes, or values equal to ROUNDING; otherwise say what moved most and on which CPUs."""
+    bytes, or values equal to ROUNDING, or (evaluated on another kind of CPU) table cells within
+    CROSS_CPU_CELLS; otherwise say what moved most and on which CPUs."""
     import shutil
     import tempfile
 
@@ -112,12 +118,16 @@ def verify_evaluation(step: plan.Step, results_dir: Path) -> str:
                                {q: {s: new[q][s] for s in tables.STATS} for q in tables.SUMMARY_STATS})
     manifest = row / layout.MANIFEST_FILE
     recorded = io.read_json(manifest).get("environment", {}).get("cpu") if manifest.exists() else None
+    if recorded and recorded != io.cpu_model() and cells[1] <= CROSS_CPU_CELLS:
+        return (f"summary within the cross-CPU tolerance ({CROSS_CPU_CELLS:g} relative in the tables' cells: "
+                f"{cells[1]:.1e}, in {cells[0]}); evaluated on {recorded}, re-run on {io.cpu_model()}")
     raise RuntimeError(
         f"re-evaluated, {row / layout.SUMMARY_FILE} came out different (largest relative difference {rel:.1e}, "
         f"in {where}; in the tables' cells {cells[1]:.1e}, in {cells[0]}); evaluated on "
-        f"{recorded or 'an unrecorded CPU'}, re-run on {io.cpu_model()}: on another "
-        "kind of CPU the last bits differ (docs/findings.md, 'Another CPU'), on the same kind the code no longer "
-        "gives the committed numbers")
+        f"{recorded or 'an unrecorded CPU'}, re-run on {io.cpu_model()}: "
+        + (f"beyond the cross-CPU tolerance, {CROSS_CPU_CELLS:g} relative in the tables' cells (docs/findings.md, "
+           "'Another CPU')" if recorded and recorded != io.cpu_model()
+           else "on the same kind of CPU the code no longer gives the committed numbers"))
 
 
 def largest_difference(committed, again, where: str = "the summary") -> tuple[str, float]:
