@@ -373,3 +373,32 @@ def test_a_failed_step_skips_its_dependents_and_the_rest_go_on(tmp_path):
     assert outcome[table.id] == f"skipped: {broken.id} did not finish"
     assert (layout.row_dir(tmp_path, SMALL.name, "drdv") / layout.SUMMARY_FILE).exists()
     assert {e.kind for e in events if e.step == fine.id} >= {"queued", "start", "done"}
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
+def test_ray_processes_of_a_killed_reproduce_are_stopped_on_the_next_start(tmp_path, monkeypatch):
+    """A driver killed with SIGKILL leaves Ray's agents running: the next start stops the
+    processes its record names (pid and start time, so a reused pid is never touched), and
+    leaves alone those of a reproduce still running."""
+    import subprocess
+
+    monkeypatch.setattr(cluster, "_ray_records", lambda: tmp_path)
+    dead_driver = subprocess.Popen(["sleep", "0"])
+    dead_driver.wait()
+    orphan = subprocess.Popen(["sleep", "60"])
+    bystander = subprocess.Popen(["sleep", "60"])
+    try:
+        started = cluster._start_time(orphan.pid)
+        (tmp_path / "1.json").write_text(json.dumps({"driver": [dead_driver.pid, "0"],
+                                                     "processes": [[orphan.pid, started], [bystander.pid, "1"]]}))
+        me = os.getpid()
+        (tmp_path / f"{me}.json").write_text(json.dumps({"driver": [me, cluster._start_time(me)],
+                                                         "processes": [[bystander.pid, cluster._start_time(bystander.pid)]]}))
+        assert cluster.stop_leftovers() == 1
+        assert orphan.wait(timeout=10) == -signal.SIGKILL
+        assert bystander.poll() is None  # another start time (a reused pid), and a live driver's process
+        assert sorted(p.name for p in tmp_path.iterdir()) == [f"{me}.json"]
+    finally:
+        for p in (orphan, bystander):
+            p.kill()
+            p.wait()

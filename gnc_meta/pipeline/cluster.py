@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -152,6 +153,76 @@ def _ray():
     return ray
 
 
+def _start_time(pid: int) -> str | None:
+    """The process's start time (clock ticks since boot; Linux), None if it is gone: with the
+    pid it names one process, whatever pid the system reuses later."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[1].split()[19]  # field 22, counted after the command name
+
+
+def _descendants(pid: int) -> list[int]:
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            ppid = int(Path(entry, "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(entry.name))
+    out, todo = [], list(children.get(pid, []))
+    while todo:
+        out.append(todo.pop())
+        todo.extend(children.get(out[-1], []))
+    return out
+
+
+def _ray_records() -> Path:
+    import tempfile
+
+    return Path(tempfile.gettempdir()) / f"gnc-meta-ray-{os.getuid() if hasattr(os, 'getuid') else 0}"
+
+
+def stop_leftovers() -> int:
+    """Stop the Ray processes of earlier local `reproduce` runs whose driver is gone (killed with
+    SIGKILL, it could not shut them down: Ray's agents outlive it). Returns how many."""
+    import signal
+
+    stopped = 0
+    for record in sorted(_ray_records().glob("*.json")):
+        try:
+            saved = json.loads(record.read_text())
+            if _start_time(saved["driver"][0]) == saved["driver"][1]:
+                continue  # that reproduce is still running
+            for pid, started in saved["processes"]:
+                if _start_time(pid) == started:
+                    os.kill(pid, signal.SIGKILL)  # Ray's agents ignore SIGTERM
+                    stopped += 1
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # a process that ended meanwhile, or a record another user cannot touch
+        record.unlink(missing_ok=True)
+    return stopped
+
+
+def _record_local_ray() -> Path | None:
+    """Note this driver's Ray processes for `stop_leftovers` (Linux: /proc); the path, or None."""
+    me = os.getpid()
+    if _start_time(me) is None:
+        return None
+    processes = [[pid, t] for pid in _descendants(me) if (t := _start_time(pid)) is not None]
+    path = _ray_records() / f"{me}.json"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        io.write_json(path, {"driver": [me, _start_time(me)], "processes": processes})
+    except OSError:
+        return None
+    return path
+
+
+_LOCAL_RECORD: list[Path] = []
+
+
 def start(address: str | None, workers: int | None):
     """Connect to the cluster at `address`, or start Ray here with `workers` CPUs."""
     ray = _ray()
@@ -165,7 +236,12 @@ def start(address: str | None, workers: int | None):
         if address:
             ray.init(address=address, **options)
         else:
+            stopped = stop_leftovers()
+            if stopped:
+                print(f"gnc-meta: stopped {stopped} Ray processes left by an earlier reproduce that was killed",
+                      file=sys.stderr)
             ray.init(num_cpus=workers or os.cpu_count() or 1, **options)
+            _LOCAL_RECORD[:] = [p for p in [_record_local_ray()] if p is not None]
     except Exception as exc:  # Ray raises ConnectionError, RuntimeError or its own types
         where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -258,6 +334,9 @@ def run(planned: list[plan.Planned], results_dir: Path, ray=None,
     finally:
         if ray is not None:
             ray.shutdown()
+            for record in _LOCAL_RECORD:
+                record.unlink(missing_ok=True)
+            _LOCAL_RECORD.clear()
     return outcome
 
 
