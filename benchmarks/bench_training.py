@@ -2,6 +2,16 @@
 
     python benchmarks/bench_training.py [--updates 3] [--sb3-steps 4096] [--skip-sb3]
         [--threads 1] [--experiment exp1] [--seed 0] [--sb3-n-steps N] [--results-dir results]
+    python benchmarks/bench_training.py --experiment exp3 --policies gru200 --trained --skip-sb3
+    python benchmarks/bench_training.py --experiment exp6 --policies gru60 --trained --skip-sb3
+
+Any registered experiment (default policies: its table's learned rows). Each update is split:
+the rollout into the sensor's ray casts (the surface's `ray_cast`, eager inside the compiled
+step) and the rest (simulator, observation, policy step), the update into the policy epochs and
+the value epochs (timed on a one-thread copy of the update when the real one runs them
+concurrently). Every figure is wall time, and the CPU time of the process is printed beside the
+totals: on a shared machine the CPU time is the steadier figure, and two trainings at once (one
+a core) cost their CPU time. The projection is for the row's own budget (exp3: 3,000 updates).
 
 (1) Our trainer (`gnc_meta.learning.ppo`) on the experiment's training simulator,
     for MLP, GRU-1, GRU-20 and GRU-60 (the configurations `gnc-meta train` uses):
@@ -40,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import math
 import os
 import platform
@@ -62,8 +73,57 @@ from gnc_meta.learning.ppo import PPO, collect, lander_factory
 from gnc_meta.learning.train import concurrent_update, config_for, load_checkpoint
 from gnc_meta.sim.lander import LanderSim
 
-POLICIES = ("mlp", "gru1", "gru20", "gru60")
-LABELS = {"mlp": "MLP", "gru1": "GRU-1", "gru20": "GRU-20", "gru60": "GRU-60"}
+POLICIES = ("mlp", "gru1", "gru20", "gru60")  # exp1's learned rows (the sb3 comparison's)
+
+
+def label(policy_name: str) -> str:
+    pid = parse_policy(policy_name)
+    return "MLP" if pid.kind == "mlp" else f"GRU-{pid.steps}"
+
+
+def learned_policies(exp) -> tuple[str, ...]:
+    return tuple(p for p in exp.policies if parse_policy(p).learned)
+
+
+class Split:
+    """Wall and CPU seconds spent in the named functions while installed (`timed`)."""
+
+    def __init__(self):
+        self.wall: dict[str, float] = {}
+
+    def timed(self, name: str, fn):
+        split = self
+
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                split.wall[name] = split.wall.get(name, 0.0) + time.perf_counter() - t0
+        return wrapper
+
+    def take(self) -> dict[str, float]:
+        out, self.wall = self.wall, {}
+        return out
+
+
+SPLIT = Split()
+
+
+def install_split(spec) -> None:
+    """Time the ray casts on the spec's surface and the two halves of PPO.update. Installed on the
+    classes before the rollout step is compiled (the casts stay eager there: learning/compiled.py)."""
+    from gnc_meta.sim.casters import make_surface
+
+    surface_spec = getattr(spec.observation, "surface", None)
+    targets = [(type(make_surface(surface_spec)), "ray_cast", "sensor")] if surface_spec is not None else []
+    targets += [(PPO, "_policy_epochs", "policy_epochs"), (PPO, "_value_epochs", "value_epochs")]
+    for cls, name, key in targets:
+        fn = getattr(cls, name)
+        if not getattr(fn, "_bench_split", False):
+            setattr(cls, name, SPLIT.timed(key, fn))
+            getattr(cls, name)._bench_split = True
 
 
 # ----- (1) our trainer -------------------------------------------------------
@@ -77,20 +137,34 @@ def obs_dim_of(spec) -> int:
     return int(dim) if dim is not None else int(LanderSim.obs_dim)
 
 
+def load_trained(ppo: PPO, trained_dir: Path, exp_name: str, policy_name: str) -> str:
+    """Start from a finished training's checkpoint; only its policy and scaler when its critic is
+    another network (a row trained before its experiment's critic changed). Says which."""
+    state = load_checkpoint(layout.row_dir(trained_dir, exp_name, policy_name) / layout.CHECKPOINT_FILE)["ppo"]
+    try:
+        ppo.load_state_dict(state)
+        return "trained"
+    except (RuntimeError, KeyError):
+        ppo.policy.load_state_dict(state["policy"])
+        ppo.scaler.load_state_dict(state["scaler"])
+        return "trained policy, fresh critic"
+
+
 def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path | None = None) -> dict:
     """`trained_dir`: start from that finished training's checkpoint (its results directory),
     so that episodes are as long as late in a real training (about 8,900 env steps an update
     in exp1, against about 3,100 for a fresh policy)."""
     pid = parse_policy(policy_name)
     cfg = config_for(pid, None, exp)  # exactly what `gnc-meta train --policy <name>` trains
-    budget_updates = cfg.updates  # paper: 30,000 episodes / 30 = 1000
+    budget_updates = cfg.updates  # paper: 30,000 episodes / 30 = 1000 (exp3: 3000)
     T = cfg.unroll_steps if cfg.recurrent else 1
     torch.manual_seed(seed)  # network initialisation
     ppo = PPO(obs_dim_of(exp.training_sim), LanderSim.act_dim, cfg)
+    start = "fresh"
     if trained_dir is not None:
-        ppo.load_state_dict(load_checkpoint(layout.row_dir(trained_dir, exp.name, policy_name)
-                                            / layout.CHECKPOINT_FILE)["ppo"])
-    make_sim = lander_factory(exp.training_sim)
+        start = load_trained(ppo, trained_dir, exp.name, policy_name)
+    make_sim = lander_factory(exp.training_sim, privileged=cfg.privileged)
+    install_split(exp.training_sim)
     sim_gen = torch.Generator().manual_seed(seed)
     action_gen = torch.Generator().manual_seed(seed + 1_000_003)
 
@@ -100,49 +174,67 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
     compile_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    _, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T, step)
-    ppo.scaler.update(raw)
+    rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, sim_gen, action_gen, T, step)
+    ppo.update_scalers(rollout, raw)
     if mode != "eager":  # dynamo compiles the code after each graph break when first reached: finish that here
         collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
                 *[torch.Generator().set_state(g.get_state()) for g in (sim_gen, action_gen)], T, step)
     warmup_s = time.perf_counter() - t0
 
     concurrent = concurrent_update()  # as `gnc-meta train` decides
-    rollout_s, eager_s, update_s, sequential_s, steps = [], [], [], [], []
+    rollout_s, eager_s, update_s, sequential_s, steps, lengths = [], [], [], [], [], []
+    split: dict[str, float] = {}
+    add = lambda parts: [split.__setitem__(k, split.get(k, 0.0) + v) for k, v in parts.items()]  # noqa: E731
+    cpu0 = time.process_time()
     for _ in range(updates):
         if mode != "eager":  # the reference: the same rollout, eager, on copies of the generators
             gens = [torch.Generator().set_state(g.get_state()) for g in (sim_gen, action_gen)]
             t0 = time.perf_counter()
             collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update, *gens, T)
             eager_s.append(time.perf_counter() - t0)
+        SPLIT.take()
         t0 = time.perf_counter()
         rollout, raw = collect(make_sim, ppo.policy, ppo.scaler, cfg.episodes_per_update,
                                sim_gen, action_gen, T, step)
-        ppo.scaler.update(raw)
+        ppo.update_scalers(rollout, raw)
         rollout_s.append(time.perf_counter() - t0)
+        add({"sensor": SPLIT.take().get("sensor", 0.0)})
         if concurrent:  # the reference: the same update in one thread, on a copy of the agent
             reference = copy.deepcopy(ppo)
             t1 = time.perf_counter()
             reference.update(rollout, concurrent=False)
             sequential_s.append(time.perf_counter() - t1)
+            add(SPLIT.take())
             del reference
         t1 = time.perf_counter()
         ppo.update(rollout, concurrent=concurrent)
         update_s.append(time.perf_counter() - t1)
+        if not concurrent:
+            add(SPLIT.take())
         steps.append(rollout.steps)
+        lengths.append(int(rollout.mask.shape[0]))
+    # CPU of the timed loop, less the reference runs' share (their wall fraction of it)
+    references = sum(eager_s) + sum(sequential_s)
+    loop_wall = references + sum(rollout_s) + sum(update_s)
+    cpu_s = (time.process_time() - cpu0) * (1.0 - references / loop_wall if loop_wall else 1.0)
     total = sum(rollout_s) + sum(update_s)
     per_update = total / updates
+    mean = lambda key: split.get(key, 0.0) / updates  # noqa: E731
     return {
-        "name": policy_name, "label": LABELS.get(policy_name, policy_name), "updates": updates,
+        "name": policy_name, "label": label(policy_name), "updates": updates, "start": start,
         "episodes_per_update": cfg.episodes_per_update, "budget_updates": budget_updates,
         "policy_params": n_params(ppo.policy), "value_params": n_params(ppo.value),
         "rollout_mode": mode, "compile_s": compile_s, "concurrent_update": concurrent,
+        "trim_chunks": getattr(cfg, "trim_chunks", False),  # (older code: no such option)
         "update_vs_sequential": (sum(sequential_s) / sum(update_s)) if sequential_s else 1.0,
         "rollout_vs_eager": (sum(eager_s) / sum(rollout_s)) if eager_s else 1.0,
         "warmup_s": warmup_s, "rollout_s": sum(rollout_s) / updates, "update_s": sum(update_s) / updates,
+        "sensor_s": mean("sensor"), "policy_epochs_s": mean("policy_epochs"), "value_epochs_s": mean("value_epochs"),
+        "cpu_s_per_update": cpu_s / updates, "rollout_length": sum(lengths) / updates,
         "total_s": per_update, "steps": sum(steps), "steps_per_update": sum(steps) / updates,
         "steps_per_s": sum(steps) / total, "rollout_steps_per_s": sum(steps) / sum(rollout_s),
         "projection_s": budget_updates * per_update + compile_s,
+        "projection_cpu_s": budget_updates * cpu_s / updates + compile_s,
     }
 
 
@@ -346,8 +438,8 @@ def main(argv=None) -> None:
                         help="RecurrentPPO n_steps = batch_size (default 2048)")
     parser.add_argument("--skip-sb3", action="store_true", help="do not run sb3-contrib RecurrentPPO")
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads (default 1)")
-    parser.add_argument("--policies", default=",".join(POLICIES),
-                        help=f"comma-separated policies of ours (default {','.join(POLICIES)})")
+    parser.add_argument("--policies", default=None,
+                        help="comma-separated policies of ours (default: the experiment's learned rows)")
     parser.add_argument("--results-dir", type=Path, default=Path("results"),
                         help="where real trainings' learning curves are looked for (default results)")
     parser.add_argument("--trained", action="store_true",
@@ -362,11 +454,12 @@ def main(argv=None) -> None:
         parser.error("--updates, --sb3-steps and --threads must be >= 1")
     if args.sb3_n_steps < 2:
         parser.error("--sb3-n-steps must be >= 2")
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    exp = experiments.get(args.experiment)
+    policies = ([p.strip() for p in args.policies.split(",") if p.strip()] if args.policies
+                else list(learned_policies(exp)))
     for p in policies:
         parse_policy(p)
     torch.set_num_threads(args.threads)
-    exp = experiments.get(args.experiment)
 
     print(f"Training throughput on {exp.name} (training simulator), seed {args.seed}")
     print(machine_info())
@@ -381,7 +474,7 @@ def main(argv=None) -> None:
               f"rollout {r['rollout_s']:.2f} s ({r['rollout_mode']}, {r['rollout_vs_eager']:.2f}x the eager "
               f"rollout, compile + check {r['compile_s']:.1f} s) + update {r['update_s']:.2f} s per update "
               f"({'concurrent' if r['concurrent_update'] else 'one thread'}, {r['update_vs_sequential']:.2f}x one thread), "
-              f"{r['steps_per_update']:,.0f} env steps/update", flush=True)
+              f"{r['steps_per_update']:,.0f} env steps/update ({r['start']})", flush=True)
     budget = ours[0]["budget_updates"] if ours else 1000
     eps = ours[0]["episodes_per_update"] if ours else 30
     print()
@@ -397,6 +490,18 @@ def main(argv=None) -> None:
     print(f"  projection = {budget} updates ({budget * eps:,} episodes, the paper's budget) x mean total s "
           "per update. Rough: episode lengths change as the policy learns (early updates here "
           "may be shorter or longer than late ones), and the PPO epochs stop early on KL.")
+    print()
+    print("    Where an update's time goes (wall s per update; the epochs timed on a one-thread copy when "
+          "the real update is concurrent)")
+    rows = [[r["label"], f"{r['rollout_length']:,.0f}", f"{r['rollout_s']:.3f}", f"{r['sensor_s']:.3f}",
+             f"{r['rollout_s'] - r['sensor_s']:.3f}", f"{r['update_s']:.3f}", f"{r['policy_epochs_s']:.3f}",
+             f"{r['value_epochs_s']:.3f}", "yes" if r["trim_chunks"] else "no", f"{r['cpu_s_per_update']:.3f}",
+             hms(r["projection_cpu_s"])] for r in ours]
+    print(table(["policy", "lockstep steps", "rollout", "sensor", "sim+policy", "update", "policy epochs",
+                 "value epochs", "trimmed", "CPU s/upd", f"CPU x{budget}"], rows))
+    print("  lockstep steps: the rollout's length (its longest episode). sensor: the ray casts; sim+policy: "
+          "the rest of the rollout (simulator, observation, policy step, bookkeeping). CPU s/upd: the "
+          "process's CPU time per timed update (both threads), what a training costs beside another.")
 
     # real trainings
     print()
@@ -404,17 +509,17 @@ def main(argv=None) -> None:
     real_rows = []
     real_steps: dict[str, float] = {}  # mean env steps per update of each finished real training
     bench_rate = {r["name"]: r["steps_per_s"] for r in ours}
-    for name in POLICIES:
+    for name in policies:
         rc = real_curve(args.results_dir, exp.name, name, budget)
         if rc is None:
-            real_rows.append([LABELS[name], "-", "-", "-", "-", "-", "-", "no learning curve", "-"])
+            real_rows.append([label(name), "-", "-", "-", "-", "-", "-", "no learning curve", "-"])
         elif "error" in rc:
-            real_rows.append([LABELS[name], "-", "-", "-", "-", "-", "-", f"unreadable: {rc['error']}", "-"])
+            real_rows.append([label(name), "-", "-", "-", "-", "-", "-", f"unreadable: {rc['error']}", "-"])
         else:
             rate = bench_rate.get(name)
             real_steps[name] = rc["mean_env_steps"]
             real_rows.append([
-                LABELS[name], f"{rc['updates']:,}", f"{rc['mean_update_s']:.3f}", f"{rc['mean_env_steps']:,.0f}",
+                label(name), f"{rc['updates']:,}", f"{rc['mean_update_s']:.3f}", f"{rc['mean_env_steps']:,.0f}",
                 f"{rc['last_mean_update_s']:.3f}/{rc['last_mean_env_steps']:,.0f}", f"{rc['steps_per_s']:,.0f}",
                 hms(rc["sum_update_s"]),
                 ("actual " if rc["finished"] else "projected ") + hms(rc["total_s"]),
@@ -499,7 +604,15 @@ def write_json(path: Path, experiment: str, args, ours: list[dict], sb3: dict | 
                       "projected_30k_min_at_real_lengths": (
                           round(30_000 / r["episodes_per_update"] * real_steps[r["name"]] / r["steps_per_s"] / 60, 2)
                           if r["name"] in real_steps else None),
-                      "ratio_vs_sb3": round(r["steps_per_s"] / sb3["steps_per_s"], 2) if sb3 else None})
+                      "ratio_vs_sb3": round(r["steps_per_s"] / sb3["steps_per_s"], 2) if sb3 else None,
+                      "start": r["start"], "steps_per_update": round(r["steps_per_update"]),
+                      "rollout_length": round(r["rollout_length"]), "trim_chunks": r["trim_chunks"],
+                      "split_s": {k: round(r[k + "_s"], 4) for k in ("rollout", "sensor", "update", "policy_epochs",
+                                                                     "value_epochs")},
+                      "cpu_s_per_update": round(r["cpu_s_per_update"], 4),
+                      "budget_updates": r["budget_updates"],
+                      "projected_budget_min": round(r["projection_s"] / 60, 1),
+                      "projected_budget_cpu_min": round(r["projection_cpu_s"] / 60, 1)})
     if sb3 is not None:
         cases.append({"case": "sb3-recurrentppo", "env_steps_per_s": round(sb3["steps_per_s"], 1),
                       "s_per_update": round(sb3["rollout_s"] + sb3["train_s"], 4), "projected_30k_min": None,
