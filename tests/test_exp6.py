@@ -87,6 +87,13 @@ def test_embree_and_torch_agree_on_the_bennu_mesh():
     (r1, h1), (r2, h2) = fast.cast(origins, directions), exact.cast(origins, directions)
     assert (h1 == h2).all() and h1.sum() > 150
     np.testing.assert_allclose(r1[h1], r2[h2], atol=2e-3)  # embree works in float32
+    # ray_cast's own path to Embree (float32 straight from torch) gives cast's ranges bit for bit
+    n, k = 60, 5
+    o, d = torch.from_numpy(origins[:n]), torch.from_numpy(directions[:n * k].reshape(n, k, 3))
+    ranges, hit = fast.ray_cast(o, d)
+    expected, expected_hit = fast.cast(np.repeat(origins[:n], k, axis=0), directions[:n * k])
+    assert torch.equal(hit, torch.from_numpy(expected_hit.reshape(n, k)))
+    assert torch.equal(ranges, torch.from_numpy(expected.reshape(n, k)))
 
 
 # ----- loading, units, placement ------------------------------------------------------
