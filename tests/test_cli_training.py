@@ -235,3 +235,12 @@ def test_training_seeds_have_their_own_directories_and_a_spread_table(tmp_path):
     worst = max(s0["position_m"]["max"], s1["position_m"]["max"])
     assert spread.loc["|r_f| max", "max"] == pytest.approx(worst, rel=1e-5)
     assert spread.loc["|r_f| max", "seed0"] == pytest.approx(s0["position_m"]["max"], rel=1e-5)
+    # --train-seed evaluates only that training seed's policies (seed 0's files untouched), and
+    # one that was never trained is refused in one line
+    before = {f: (row / f).read_bytes() for f in ("summary.json", "manifest.json")}
+    (row / "seed1" / "manifest.json").unlink()
+    assert_ok(invoke("evaluate", name, "--train-seed", 1, "--episodes", 20, "--results-dir", results))
+    assert (row / "seed1" / "manifest.json").exists()
+    assert {f: (row / f).read_bytes() for f in before} == before
+    assert_user_error(invoke("evaluate", name, "--train-seed", 7, "--episodes", 20, "--results-dir", results),
+                      "no trained policy of training seed 7")

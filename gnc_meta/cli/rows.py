@@ -68,12 +68,15 @@ def evaluate(
         "learned log-variance, seeded from --seed) instead of the mean action, on the same test episodes; results "
         "go to .../<policy>/test-noise/, beside the deterministic test (the paper's tables: the mean). The authors "
         "tested exp6 both ways (REFERENCE)."),
+    train_seed: Optional[List[int]] = typer.Option(
+        None, "--train-seed", help="Evaluate only the learned policies of these training seeds (repeatable; "
+        "default: every training seed found), e.g. the one just trained."),
     results_dir: Path = RESULTS_DIR,
 ):
     """Evaluate policies on test episodes; write per-episode results, a summary and a manifest
     under RESULTS_DIR/<experiment>/<policy>/ (training seed N >= 1: .../<policy>/seed<N>/; with
     --test-noise in their test-noise/ directory). Every training seed found is evaluated, all on
-    the same test episodes."""
+    the same test episodes (--train-seed: only those)."""
     from gnc_meta.common import layout
     from gnc_meta.common.io import ensure_dir
     from gnc_meta.controllers import available_policies, load_controller, trained_seeds
@@ -82,6 +85,8 @@ def evaluate(
     # Every check that needs no torch comes first (its import takes 1.5 to 2 s).
     positive("--episodes", episodes)
     check_seed(seed)
+    for value in train_seed or ():
+        check_seed(value, "--train-seed")
     check_threads(threads)
     specs = [get_experiment(name) for name in unique(experiment)] if experiment else list(experiments.REGISTRY.values())
     chosen = [parse_policy(p) for p in policy] if policy else None
@@ -108,8 +113,14 @@ def evaluate(
         # Every training seed of each row, on the same test episodes; loaded up front, so a
         # missing or corrupt policy fails before any work.
         found = lambda pid, spec=spec: trained_seeds(results_dir, spec.name, pid) or [0]  # noqa: E731
-        jobs += [(spec, pid, seed, load_controller(spec, pid, results_dir, seed))
-                 for pid, seed in plan.row_seeds(names, found)]
+        rows = plan.row_seeds(names, found)
+        if train_seed:
+            rows = [(pid, s) for pid, s in rows if pid.learned and s in train_seed]
+            if not rows:
+                raise UserError(f"no trained policy of training seed {', '.join(map(str, sorted(set(train_seed))))} "
+                                f"in {spec.name} under {results_dir}; train it first (gnc-meta train {spec.name} "
+                                "... --seed N) or leave --train-seed out")
+        jobs += [(spec, pid, seed, load_controller(spec, pid, results_dir, seed)) for pid, seed in rows]
     if policy_file:
         from gnc_meta.guidance.external import load_external, row_for
 
