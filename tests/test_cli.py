@@ -258,3 +258,18 @@ def test_results_dir_empty_or_with_a_too_long_component_is_refused(tmp_path, mon
     monkeypatch.chdir(tmp_path)
     assert_user_error(invoke(*args, "--results-dir", results_dir), *needles)
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["evaluate", "exp1", "--episodes", "abc"], "gnc-meta evaluate: Invalid value for '--episodes'"),
+    (["evaluat"], "gnc-meta: No such command 'evaluat'. Did you mean 'evaluate'?"),
+    (["table", "exp1", "--bogus"], "gnc-meta table: No such option: --bogus"),
+], ids=["bad value", "mistyped command", "unknown option"])
+def test_the_console_script_reports_a_usage_error_in_one_line(args, expected):
+    """What typer prints as a framed panel of six lines, the gnc-meta command says in one, with
+    where to look, and exit code 2."""
+    done = subprocess.run([sys.executable, "-m", "gnc_meta", *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stdout == ""
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(expected) and lines[0].endswith("--help)"), done.stderr
