@@ -119,7 +119,7 @@ def evaluate(
             if not rows:
                 raise UserError(f"no trained policy of training seed {', '.join(map(str, sorted(set(train_seed))))} "
                                 f"in {spec.name} under {results_dir}; train it first (gnc-meta train {spec.name} "
-                                "... --seed N) or leave --train-seed out")
+                                f"... --seed N{layout.dir_option(results_dir)}) or leave --train-seed out")
         jobs += [(spec, pid, seed, load_controller(spec, pid, results_dir, seed)) for pid, seed in rows]
     if policy_file:
         from gnc_meta.guidance.external import load_external, row_for
