@@ -22,16 +22,18 @@ SUMMARY_STATS = ("position_m", "velocity_mps")  # what the tables read: mean / s
 
 
 def load_summary(out_dir: Path, experiment: str | None = None, policy: str | None = None,
-                 seed: int = 0) -> dict | None:
+                 seed: int = 0, results_dir: Path | None = None) -> dict | None:
     """The saved summary of an evaluation (gnc_meta.evaluation.save; None if there is none).
     A corrupt or incomplete file, numbers out of their range, or (given the row it is read
     for) a summary that its manifest does not vouch for, as that row's, by sha256, is a
-    BadResultFile naming it: a table never prints a summary copied from another row or edited."""
+    BadResultFile naming it: a table never prints a summary copied from another row or edited.
+    `results_dir`: where the row lives, for the fix the message suggests."""
     path = out_dir / layout.SUMMARY_FILE
     if not path.exists():
         return None
-    row = f" -p {policy}" if policy else ""
-    fix = f"delete it and evaluate again (gnc-meta evaluate{' ' + experiment if experiment else ''}{row})"
+    row = (f" -p {policy}" if policy else "") + (f" --train-seed {seed}" if seed else "")
+    where = layout.dir_option(results_dir) if results_dir is not None else ""
+    fix = f"delete it and evaluate again (gnc-meta evaluate{' ' + experiment if experiment else ''}{row}{where})"
     data = path.read_bytes()
     summary = io.read_json(path, fix)
     number = (int, float)
@@ -133,7 +135,8 @@ def _build_mode(spec: ExperimentSpec, results_dir: Path, mode: str) -> list[Tabl
             ("velocity", "velocity_mps", VELOCITY_SCALE[unit], f"{spec.name}: Norm of Terminal Velocity ({unit})")):
         rows = []
         for name in names:
-            summary = load_summary(layout.test_dir(results_dir, spec.name, name, noise=noise), spec.name, name)
+            summary = load_summary(layout.test_dir(results_dir, spec.name, name, noise=noise), spec.name, name,
+                                   results_dir=results_dir)
             label = (paper.labels.get(name) if paper else None) or parse_policy(name).label
             row = {"policy": name, "label": label,
                    "episodes": summary["episodes"] if summary else None}
@@ -213,7 +216,8 @@ def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
         seeds = layout.seeds_with(results_dir, spec.name, name, layout.SUMMARY_FILE)
         if not pid.learned or not seeds:
             continue
-        summaries = [load_summary(layout.seed_dir(results_dir, spec.name, name, s), spec.name, name, s) for s in seeds]
+        summaries = [load_summary(layout.seed_dir(results_dir, spec.name, name, s), spec.name, name, s,
+                                  results_dir=results_dir) for s in seeds]
         label = (spec.paper.labels.get(name) if spec.paper else None) or pid.label
         for quantity, key, symbol in SPREAD_CELLS:
             scale = 1.0 if quantity == "position" else VELOCITY_SCALE[unit]
