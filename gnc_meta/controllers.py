@@ -77,6 +77,7 @@ def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, s
                 f"the training of {spec.name} {policy.name} is unfinished (checkpoint at update {update}), so "
                 f"{path.name} is not its result; finish it: gnc-meta train {spec.name} {train_option(policy)} "
                 f"--resume" + _seed_and_dir(seed, results_dir))
-    controller = load_policy(path)
+    controller = load_policy(path, fix=f"retrain it: gnc-meta train {spec.name} {train_option(policy)} --restart"
+                                       + _seed_and_dir(seed, results_dir))
     contract.check(controller.contract, spec.name, spec.sim, policy.name, path)
     return controller

@@ -144,6 +144,8 @@ def test_corrupt_policy_file(tmp_path):
     path.write_bytes(b"this is not a torch file \x00\x01\x02 garbage")
     result = invoke("evaluate", "mars", "--policy", "mlp", "--episodes", 5, "--results-dir", tmp_path)
     assert_user_error(result, "cannot load policy")
+    # the fix is a command that retrains this row (a plain train would say "finished")
+    assert f"gnc-meta train mars --policy mlp --restart --results-dir {tmp_path}" in " ".join(result.output.split())
     assert not (tmp_path / "mars" / "mlp" / "summary.json").exists()
 
 

@@ -217,8 +217,9 @@ def load_tensors(path: Path):
                          "(refused unopened: unpickling them could run code)") from None
 
 
-def load_policy(path: Path, device: torch.device | str | None = None) -> LearnedPolicy:
-    """Read a policy.pt (tensors only, `load_tensors`)."""
+def load_policy(path: Path, device: torch.device | str | None = None,
+                fix: str = "retrain it with gnc-meta train ... --restart") -> LearnedPolicy:
+    """Read a policy.pt (tensors only, `load_tensors`); `fix`: what the refusal suggests."""
     try:
         payload = load_tensors(path)
         if not isinstance(payload, dict) or payload.get("format") != "gnc-meta-policy-1":
@@ -231,5 +232,6 @@ def load_policy(path: Path, device: torch.device | str | None = None) -> Learned
         contract = PolicyContract.from_payload(payload, input_size=policy.trunk.l1.in_features)
     except Exception as exc:  # a corrupt or mismatched file is a user-facing problem
         reason = " ".join(str(exc).split())  # torch's state-dict errors run over several lines
-        raise UserError(f"cannot load policy {path}: {reason}; retrain it with gnc-meta train") from None
+        reason = reason.split(". ")[0].rstrip(".")  # torch's zip errors go on with advice of their own
+        raise UserError(f"cannot load policy {path}: {reason}; {fix}") from None
     return LearnedPolicy(policy.to(device), scaler.to(device), pid, contract)
