@@ -3,6 +3,7 @@ learned policy from its checkpoint under results/<experiment>/<policy>/."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -46,7 +47,34 @@ def _seed_and_dir(seed: int, results_dir: Path) -> str:
     return (f" --seed {seed}" if seed else "") + layout.dir_option(results_dir)
 
 
+def drdv_pf_controller(spec: ExperimentSpec, results_dir: Path, particles: int | None = None) -> Controller:
+    """DR/DV on a particle filter (gnc_meta.guidance.drdv_pf): only where the observation is
+    altimeter or LIDAR beams (exp3*, exp6*). DR/DV as its experiment family flies it: Mars with
+    the spec's gravity and thrust; the asteroid with exp5's tuned nominal gravity (exp6 shares its
+    dynamics; the authors' 0.01 m/s^2 until exp5 is tuned), the thrust of the spec."""
+    from gnc_meta.sim.sensors import AltimeterSpec
+
+    if not isinstance(spec.sim.observation, AltimeterSpec):
+        raise PolicyNotAvailable(f"drdv-pf navigates on altimeter or LIDAR readings; {spec.name} observes "
+                                 f"{type(spec.sim.observation).__name__} (use it on exp3*, exp6*)")
+    from gnc_meta.experiments import REGISTRY
+    from gnc_meta.experiments.base import drdv_for
+    from gnc_meta.guidance.drdv_pf import DrdvPfController
+    from gnc_meta.guidance.filter_config import filter_for
+    from gnc_meta.tuning import tuned_config
+
+    sim = spec.sim
+    if sim.asteroid is not None:
+        drdv = replace(tuned_config(REGISTRY["exp5"], results_dir), thrust_max_n=sim.vehicle.thrust_max_n,
+                       nominal_mass_kg=sim.vehicle.nominal_wet_mass_kg)
+    else:
+        drdv = drdv_for(sim)
+    return DrdvPfController(sim, drdv, filter_for(sim.asteroid is not None, particles))
+
+
 def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, seed: int = 0) -> Controller:
+    if policy.kind == "drdv-pf":
+        return drdv_pf_controller(spec, results_dir)
     if policy.kind == "drdv":
         if spec.drdv is None:
             raise PolicyNotAvailable(f"DR/DV is not a baseline of {spec.name} (the paper compares none there)")

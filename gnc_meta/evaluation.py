@@ -72,6 +72,34 @@ def with_test_noise(controller: Controller, seed: int) -> Controller:
     return noisy(seed + TEST_NOISE_SEED_OFFSET)
 
 
+NAVIGATION_COLUMNS = ("nav_position_error_f_m", "nav_velocity_error_f_mps",
+                      "nav_position_error_rms_m", "nav_velocity_error_rms_mps")
+"""Per-episode navigation error of a controller with its own estimate (drdv-pf): |r_hat - r| and
+|v_hat - v| at the last navigation step before the episode ended, and their RMS over the steps."""
+
+
+class NavigationErrors:
+    """Running sums of a controller's navigation error per episode, at every navigation step."""
+
+    def __init__(self, episodes: int):
+        self.last = torch.full((episodes, 2), float("nan"), dtype=torch.float64)
+        self.squares = torch.zeros(episodes, 2, dtype=torch.float64)
+        self.count = torch.zeros(episodes, dtype=torch.float64)
+
+    def add(self, sim: LanderSim, r_hat: torch.Tensor, v_hat: torch.Tensor) -> None:
+        """The estimate (r_hat, v_hat) (N, 3) of the running rows, before the step."""
+        truth, ids = sim.rows.state, sim.rows.episode
+        errors = torch.stack([(r_hat - truth.r).norm(dim=-1), (v_hat - truth.v).norm(dim=-1)], dim=-1)
+        self.last[ids] = errors
+        self.squares[ids] += errors * errors
+        self.count[ids] += 1
+
+    def columns(self) -> dict[str, np.ndarray]:
+        rms = (self.squares / self.count.clamp_min(1)[:, None]).sqrt()
+        values = (self.last[:, 0], self.last[:, 1], rms[:, 0], rms[:, 1])
+        return {name: value.numpy() for name, value in zip(NAVIGATION_COLUMNS, values)}
+
+
 @dataclass
 class Evaluation:
     episodes: pd.DataFrame  # one row per episode
@@ -101,9 +129,13 @@ def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: 
     success = torch.zeros(episodes, dtype=torch.bool)
     steps = 0
     state = controller.initial_state(episodes)
+    # A controller with its own navigation (drdv-pf) has its estimate compared with the truth.
+    navigation = NavigationErrors(episodes) if hasattr(controller, "navigation_estimate") else None
     with torch.no_grad():
         while len(sim):
             action, state = controller.act(sim.observe(), state)
+            if navigation is not None:
+                navigation.add(sim, *controller.navigation_estimate(state))
             out = sim.step(checked_action(controller, action))
             steps += len(sim)
             for name, value in out.terms.as_tensors().items() if log_terms else ():
@@ -142,6 +174,8 @@ def run_episodes(spec: LanderSpec, controller: Controller, episodes: int, seed: 
         table[key] = value.numpy()
     for name, value in terms.items():
         table[f"reward_{name}"] = value.numpy()
+    if navigation is not None:
+        table.update(navigation.columns())
     table["outcome"] = [OUTCOME_NAMES[int(o)] for o in outcome]
     table["success"] = success.numpy()
     return pd.DataFrame(table), steps
@@ -166,6 +200,8 @@ def summarize(df: pd.DataFrame) -> dict:
            if TOUCHDOWN_HEIGHT in df and df[TOUCHDOWN_HEIGHT].notna().any() else {}),
         "success_rate": float(df["success"].mean()),
         "outcomes": {name: int(outcomes.get(name, 0)) for name in OUTCOME_NAMES.values() if name != "running"},
+        **({"navigation": {name: stat(df[name].to_numpy()) for name in NAVIGATION_COLUMNS}}
+           if NAVIGATION_COLUMNS[0] in df else {}),
     }
 
 

@@ -1,5 +1,6 @@
-"""Policy names: 'drdv', 'mlp' (the paper's "RL"), 'gruT' (T-step meta-RL) and 'ext-NAME'
-(an agent trained elsewhere, evaluated with `gnc-meta evaluate --policy-file`)."""
+"""Policy names: 'drdv', 'drdv-pf' (DR/DV on a particle filter fed by the altimeter or LIDAR
+readings; the sensor experiments only), 'mlp' (the paper's "RL"), 'gruT' (T-step meta-RL) and
+'ext-NAME' (an agent trained elsewhere, evaluated with `gnc-meta evaluate --policy-file`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from dataclasses import dataclass
 
 from gnc_meta.common.errors import UserError
 
-KINDS = ("drdv", "mlp", "gru", "external")  # the policy kinds, in the tables' order
+KINDS = ("drdv", "drdv-pf", "mlp", "gru", "external")  # the policy kinds, in the tables' order
 UNROLL_STEPS = (1, 20, 60, 120, 200)  # the unroll lengths the paper reports
 # External agents' rows: the prefix keeps them apart from (never over) the paper's rows.
 EXTERNAL_PREFIX = "ext-"
@@ -35,6 +36,8 @@ class PolicyId:
     def label(self) -> str:
         if self.kind == "drdv":
             return "DR/DV"
+        if self.kind == "drdv-pf":
+            return "DR/DV + particle filter"
         if self.kind == "mlp":
             return "RL"
         if self.kind == "external":
@@ -48,9 +51,9 @@ class PolicyId:
 
 
 def parse_policy(text: str) -> PolicyId:
-    """'drdv' | 'mlp' | 'gru<T>' (T >= 1) | 'ext-<name>' -> PolicyId."""
+    """'drdv' | 'drdv-pf' | 'mlp' | 'gru<T>' (T >= 1) | 'ext-<name>' -> PolicyId."""
     name = text.strip().lower()
-    if name in ("drdv", "mlp"):
+    if name in ("drdv", "drdv-pf", "mlp"):
         return PolicyId(name)
     match = re.fullmatch(r"gru(\d+)", name)
     if match and int(match.group(1)) >= 1:
@@ -58,7 +61,8 @@ def parse_policy(text: str) -> PolicyId:
     tag = name[len(EXTERNAL_PREFIX):]
     if name.startswith(EXTERNAL_PREFIX) and _EXTERNAL_TAG.fullmatch(tag):
         return PolicyId("external", tag=tag)
-    raise UnknownPolicy(f"unknown policy {text!r}; use drdv, mlp or gru<T> with T >= 1 (e.g. gru20), "
+    raise UnknownPolicy(f"unknown policy {text!r}; use drdv, drdv-pf, mlp or gru<T> with T >= 1 "
+                        f"(e.g. gru20), "
                         f"or {EXTERNAL_PREFIX}<name> for an agent evaluated with --policy-file")
 
 

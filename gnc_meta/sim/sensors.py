@@ -144,11 +144,19 @@ class AltimeterSpec:
         return 2 * self.beams.beams
 
 
-def altimeter_readings(spec: AltimeterSpec, surface, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """[ranges (K) [m], Doppler (K) [m/s]] (N, 2K) of beams from r with velocity v (N, 3)."""
+def beam_directions(spec: AltimeterSpec, r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Unit beam directions (N, K, 3) of a lander at r with velocity v (N, 3): its attitude."""
+    return spec.beams.directions(spec.pointing.boresight(r, v))
+
+
+def altimeter_readings(spec: AltimeterSpec, surface, r: torch.Tensor, v: torch.Tensor,
+                       directions: torch.Tensor | None = None) -> torch.Tensor:
+    """[ranges (K) [m], Doppler (K) [m/s]] (N, 2K) of beams from r with velocity v (N, 3);
+    `directions` (N, K, 3): the beams' directions when they are not those of (r, v) (a
+    navigation filter's particles, which share the lander's known attitude)."""
     import torch
 
-    d = spec.beams.directions(spec.pointing.boresight(r, v))  # (N, K, 3)
+    d = beam_directions(spec, r, v) if directions is None else directions  # (N, K, 3)
     ranges, hit = surface.ray_cast(r, d)
     ranges = torch.where(hit, ranges.clamp(max=spec.max_range_m), torch.full_like(ranges, spec.max_range_m))
     if spec.doppler == "radial":

@@ -1,0 +1,105 @@
+"""The drdv-pf row's particle filter (gnc_meta.guidance.particle_filter) and its controller."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from gnc_meta import evaluation, experiments
+from gnc_meta.controllers import PolicyNotAvailable, drdv_pf_controller, load_controller
+from gnc_meta.guidance.catalog import parse_policy
+from gnc_meta.guidance.filter_config import BadParticleCount, FilterConfig, check_particles
+from gnc_meta.guidance.particle_filter import (ParticleFilter, Particles, effective_sample_size,
+                                               systematic_indices)
+from gnc_meta.sim.sensors import NADIR, RADAR_FOUR, AltimeterSpec, altimeter_readings, beam_directions
+from gnc_meta.sim.spec import LanderSpec
+from gnc_meta.sim.surfaces import FlatPlane
+
+# Four radar beams pointed straight down over the plane z = 0: the ranges give the altitude
+# (range cos 22.5 deg = z) and the Doppler readings the velocity, with a known answer.
+FLAT = LanderSpec(observation=AltimeterSpec(beams=RADAR_FOUR, pointing=NADIR, surface=FlatPlane()))
+
+
+def test_filter_recovers_altitude_and_velocity_over_a_flat_plane():
+    n, p = 8, 128
+    pf = ParticleFilter(FLAT, FilterConfig(particles=p, seed=1))
+    exact = ParticleFilter(FLAT, FilterConfig(particles=1, process_accel_mps2=0.0))  # the truth's dynamics
+    r = torch.tensor([[100.0 * i, 0.0, 2000.0 + 20 * i] for i in range(n)], dtype=torch.float64)
+    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
+    m = torch.full((n,), 2000.0, dtype=torch.float64)
+    truth = Particles(r[:, None], v[:, None], torch.zeros(n, 1, dtype=torch.float64), m)
+    # The prior is off by 2 sigma in altitude and vertical speed: the readings must correct it.
+    belief = pf.initial(r + torch.tensor([0.0, 0.0, 200.0]), v + torch.tensor([0.0, 0.0, 2.0]), m)
+    thrust = torch.tensor([[0.0, 0.0, 9000.0]] * n, dtype=torch.float64)  # about hover: ~ -1 m/s^2 net
+    directions = beam_directions(FLAT.observation, r, v)
+    for step in range(60):
+        if step:
+            belief, truth = pf.propagate(belief, thrust), exact.propagate(truth, thrust)
+        readings = altimeter_readings(FLAT.observation, FlatPlane(), truth.r[:, 0], truth.v[:, 0])
+        belief = pf.update(belief, readings, directions)
+        r_hat, v_hat = pf.estimate(belief)
+        belief = pf.resample(belief)
+    # Prior errors 200 m and 2 m/s; the horizontal position is unobservable over a plane.
+    assert float((r_hat[:, 2] - truth.r[:, 0, 2]).abs().max()) < 10.0
+    assert float((v_hat - truth.v[:, 0]).norm(dim=-1).max()) < 0.5
+
+
+def test_systematic_resampling_draws_each_particle_floor_or_ceil_of_p_w():
+    generator = torch.Generator().manual_seed(3)
+    weights = torch.rand(50, 16, generator=generator, dtype=torch.float64) ** 4
+    weights = weights / weights.sum(-1, keepdim=True)
+    u0 = torch.rand(50, 1, generator=generator, dtype=torch.float64)
+    index = systematic_indices(weights, u0)
+    counts = torch.zeros_like(weights).scatter_add_(1, index, torch.ones_like(weights))
+    expected = 16 * weights
+    assert bool(((counts >= expected.floor() - 1e-9) & (counts <= expected.ceil() + 1e-9)).all())
+    assert bool((index.diff(dim=-1) >= 0).all())  # evenly spaced pointers: sorted indices
+
+
+def test_resampling_keeps_weights_normalised_and_resets_degenerate_rows():
+    pf = ParticleFilter(FLAT, FilterConfig(particles=32))
+    n = 4
+    r = torch.zeros(n, 3, dtype=torch.float64) + torch.tensor([0.0, 0.0, 1000.0])
+    belief = pf.initial(r, torch.zeros(n, 3, dtype=torch.float64), torch.full((n,), 2000.0, dtype=torch.float64))
+    log_w = belief.log_w.clone()
+    log_w[:2, 0] = 50.0  # rows 0, 1 degenerate (ESS ~ 1); rows 2, 3 uniform (ESS = P)
+    log_w = log_w - torch.logsumexp(log_w, -1, keepdim=True)
+    after = pf.resample(replace(belief, log_w=log_w))
+    assert torch.allclose(torch.logsumexp(after.log_w, -1), torch.zeros(n, dtype=torch.float64))
+    assert torch.allclose(effective_sample_size(after.weights), torch.full((n,), 32.0, dtype=torch.float64))
+    assert torch.equal(after.r[2:], belief.r[2:])  # not resampled: unchanged
+    # The degenerate rows are copies of their one heavy particle (plus the roughening jitter).
+    assert float((after.r[:2] - belief.r[:2, :1]).abs().max()) < float((belief.r[:2] - belief.r[:2, :1]).abs().max())
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True, "64"])
+def test_bad_particle_counts_are_refused_in_one_line(bad):
+    with pytest.raises(BadParticleCount) as info:
+        check_particles(bad)
+    assert "\n" not in str(info.value)
+    with pytest.raises(BadParticleCount):
+        FilterConfig(particles=bad)
+
+
+def test_a_particle_count_too_large_for_memory_is_refused():
+    with pytest.raises(BadParticleCount, match="at most"):
+        check_particles(1_000, episodes=10_000)
+
+
+def test_drdv_pf_is_a_policy_of_the_sensor_experiments_only(tmp_path):
+    pid = parse_policy("drdv-pf")
+    assert pid.name == "drdv-pf" and not pid.learned
+    with pytest.raises(PolicyNotAvailable, match="altimeter"):
+        load_controller(experiments.get_variant("exp1"), pid, tmp_path)
+
+
+def test_drdv_pf_evaluation_writes_navigation_columns(tmp_path):
+    spec = experiments.get_variant("exp3")
+    result = evaluation.evaluate(spec.sim, drdv_pf_controller(spec, tmp_path, 16), 20, 0)
+    for name in evaluation.NAVIGATION_COLUMNS:
+        assert result.episodes[name].notna().all()
+        assert set(result.summary["navigation"][name]) == {"mean", "sigma", "max", "min"}
+    assert result.summary["navigation"]["nav_velocity_error_rms_mps"]["mean"] < 5.0
+    assert (result.episodes["outcome"] != "diverged").all()
