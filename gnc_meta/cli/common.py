@@ -226,6 +226,10 @@ def print_tables(spec, results_dir: Path, latex: bool = False, csv: bool = False
         if heights:
             console.print(f"[dim]touchdown height above the shape model (m), mean / σ / min / max{mode}:[/] "
                           f"{heights}", highlight=False)
+        navigation = tables.navigation_errors(t)
+        if navigation:
+            console.print(f"[dim]navigation error |r_hat - r|, |v_hat - v|, mean at the end / RMS over the descent"
+                          f"{mode}:[/] {navigation}", highlight=False)
         for note in tables.not_landed_notes(t):
             console.print(f"[yellow]note[/] {note}{mode}", highlight=False)
     for note in tables.gru_init_notes(built[0], spec, results_dir):

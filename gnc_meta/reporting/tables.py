@@ -16,6 +16,9 @@ from gnc_meta.guidance.catalog import parse_policy, policy_names, sort_key
 STATS = ("mean", "sigma", "max")
 VELOCITY_SCALE = {"m/s": 1.0, "cm/s": 100.0}
 HEIGHT_STATS = ("mean", "sigma", "min", "max")  # of the touchdown height above a shape model
+# A navigating row's mean estimate errors (summary.json "navigation", gnc_meta.evaluation).
+NAVIGATION = {"r_f": "nav_position_error_f_m", "r_rms": "nav_position_error_rms_m",
+              "v_f": "nav_velocity_error_f_mps", "v_rms": "nav_velocity_error_rms_mps"}
 
 
 SUMMARY_STATS = ("position_m", "velocity_mps")  # what the tables read: mean / sigma / max of each
@@ -148,6 +151,9 @@ def _build_mode(spec: ExperimentSpec, results_dir: Path, mode: str) -> list[Tabl
             height = (summary or {}).get(layout.TOUCHDOWN_HEIGHT)  # exp6: above the shape model
             if quantity == "position" and height:
                 row.update({f"height_{s}": height[s] for s in HEIGHT_STATS})
+            navigation = (summary or {}).get("navigation")  # drdv-pf: its own estimate's error
+            if quantity == "position" and navigation:
+                row.update({f"nav_{key}": navigation[column]["mean"] for key, column in NAVIGATION.items()})
             ref = None
             if paper:
                 ref = (paper.position_m if quantity == "position" else paper.velocity).get(name)
@@ -284,6 +290,16 @@ def touchdown_heights(table: Table) -> str | None:
     rows = table.frame[table.frame["height_mean"].notna()]
     return ", ".join(f"{row['label']} " + " / ".join(fmt(row[f"height_{s}"], 1) for s in HEIGHT_STATS)
                      for _, row in rows.iterrows())
+
+
+def navigation_errors(table: Table) -> str | None:
+    """'DR/DV + particle filter 9.4 / 27.4 m, 0.20 / 0.23 m/s': mean navigation error at the end
+    / RMS over the descent, of the rows with their own navigation (drdv-pf); None if none has."""
+    if "nav_r_f" not in table.frame:
+        return None
+    rows = table.frame[table.frame["nav_r_f"].notna()]
+    return ", ".join(f"{row['label']} {fmt(row['nav_r_f'], 1)} / {fmt(row['nav_r_rms'], 1)} m, "
+                     f"{fmt(row['nav_v_f'], 3)} / {fmt(row['nav_v_rms'], 3)} m/s" for _, row in rows.iterrows())
 
 
 def not_landed_notes(table: Table) -> list[str]:
