@@ -222,6 +222,22 @@ def test_compiled_plane_stack_picks_the_same_plane_as_the_torch_path():
 
 
 @pytest.mark.skipif(not plane_stack.available(), reason="numba is not installed")
+def test_plane_stack_kernel_skipping_blocks_keeps_the_lowest_of_tied_planes():
+    """Elevations on a 0.5 m grid over 1 m planes: a post halfway between two planes ties them
+    exactly, and the kernel, which scans only the blocks of planes its tile bounds leave, must
+    still take the lower one, as the torch path's argmin over every plane does."""
+    z = np.round(2.0 * hills(seed=8)) / 2.0
+    fast = surface(z, model="fast")
+    assert fast.planes % plane_stack.BLOCK != 0  # a last block cut short
+    origins, d = random_rays(4000, 4, seed=9, low=(0.0, 0.0, 120.0), high=(1000.0, 1000.0, 600.0))
+    results = []
+    for use_kernel in (True, False):
+        fast.use_kernel = use_kernel
+        results.append(fast.ray_cast(origins, d))
+    assert torch.equal(results[0][0], results[1][0]) and torch.equal(results[0][1], results[1][1])
+
+
+@pytest.mark.skipif(not plane_stack.available(), reason="numba is not installed")
 def test_exact_kernel_finds_the_marchs_crossings_or_earlier_ones_on_the_surface():
     """The cell-by-cell kernel and the torch march agree on rough terrain to 1e-6 m, except
     where the march steps over a grazed ridge: there the kernel's crossing is earlier, and

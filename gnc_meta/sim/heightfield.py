@@ -61,6 +61,7 @@ class HeightFieldSurface:
         self.planes = int(round((math.ceil(self.z_max / step) * step - self.plane_lo) / step)) + 1
         self.plane_mid = self.plane_lo + step * (self.planes - 1) / 2
         self._flat = {}  # (device, dtype) -> flat elevations
+        self._tile_ranges = None  # the plane-stack kernel's (sim/plane_stack.py), on first use
         self.use_kernel = plane_stack.available()  # False: the torch paths (tests compare them with the kernels)
 
     def elevations(self, device, dtype=torch.float64) -> torch.Tensor:
@@ -98,7 +99,14 @@ class HeightFieldSurface:
         return plane_stack.cast(origins.to(torch.float64), offset, d.to(torch.float64),
                                 self.elevations("cpu", torch.float32), self.nx, self.ny, self.x0, self.y0,
                                 self.posting, self.planes, self.plane_lo, self.plane_mid,
-                                self.spec.plane_spacing_m, self.spec.max_range_m)
+                                self.spec.plane_spacing_m, self.spec.max_range_m, self._tiles())
+
+    def _tiles(self):
+        """The kernel's per-tile elevation ranges (sim/plane_stack.py), made once per surface."""
+        if self._tile_ranges is None:
+            flat = self.elevations("cpu", torch.float32).numpy()
+            self._tile_ranges = plane_stack.elevation_tiles(flat.reshape(self.ny, self.nx))
+        return self._tile_ranges
 
     def fast_detail(self, o: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`fast` and (R,) bool: every meeting point inside the map (False: the middle-plane fallback)."""
