@@ -106,24 +106,29 @@ class ParticleFilter:
         spec, cfg = self.spec, self.config
         n, p = belief.log_w.shape
         veh, it = spec.vehicle, spec.integration
-        r, v = belief.r.reshape(n * p, 3), belief.v.reshape(n * p, 3)
-        m = belief.m.repeat_interleave(p)
-        thrust_np = thrust.repeat_interleave(p, dim=0)
-        mdot = physics.mass_flow(thrust_np, veh.isp_s, veh.g_ref_mps2)
-        noise = cfg.process_accel_mps2 * self._normal(n * p, 3)
-        for _ in range(it.substeps):
-            if spec.asteroid is None:  # Mars: constant acceleration over the hold, closed-form RK4
-                r, v, m = physics.rk4_step_constant_accel(r, v, m, thrust_np, mdot, self.gravity + noise,
-                                                          it.dt_s, veh.dry_mass_kg)
-            else:
-                zero = torch.zeros(n * p, 3, dtype=r.dtype)
-                gm = torch.full((n * p,), self.gm, dtype=r.dtype)
+        # (N, P, 3) particles against (N, 1, .) thrust and mass: the particles of an episode share
+        # its thrust and mass, so the mass terms are computed once per episode and broadcast
+        # (the same element-wise arithmetic, so the same bits as on repeated rows).
+        r, v, m = belief.r, belief.v, belief.m[:, None]
+        thrust = thrust[:, None]
+        mdot = physics.mass_flow(thrust, veh.isp_s, veh.g_ref_mps2)
+        noise = cfg.process_accel_mps2 * self._normal(n * p, 3).view(n, p, 3)
+        if spec.asteroid is None:  # Mars: constant acceleration over the hold, closed-form RK4
+            accel = self.gravity + noise
+            for _ in range(it.substeps):
+                r, v, m = physics.rk4_step_constant_accel(r, v, m, thrust, mdot, accel, it.dt_s, veh.dry_mass_kg)
+        else:
+            sign = -1.0 if spec.asteroid.attractive else 1.0
 
-                def accel(ri, vi):
-                    return physics.asteroid_accel(ri, vi, self.target, gm, zero, noise, spec.asteroid.attractive)
+            def accel(ri, vi):
+                # physics.asteroid_accel without rotation: its Coriolis and centrifugal terms are
+                # zeros that cost four cross products a stage (the same sums otherwise).
+                r_a = ri + self.target
+                return noise + sign * (self.gm * r_a / r_a.norm(dim=-1, keepdim=True) ** 3)
 
-                r, v, m = physics.rk4_step(r, v, m, thrust_np, mdot, accel, it.dt_s, veh.dry_mass_kg)
-        return Particles(r.reshape(n, p, 3), v.reshape(n, p, 3), belief.log_w, m.reshape(n, p)[:, 0])
+            for _ in range(it.substeps):
+                r, v, m = physics.rk4_step(r, v, m, thrust, mdot, accel, it.dt_s, veh.dry_mass_kg)
+        return Particles(r, v, belief.log_w, m[:, 0])
 
     def update(self, belief: Particles, readings: torch.Tensor, directions: torch.Tensor) -> Particles:
         """Weigh the particles by the Gaussian likelihood of `readings` (N, 2K) given the
