@@ -46,6 +46,60 @@ def test_filter_recovers_altitude_and_velocity_over_a_flat_plane():
     assert float((v_hat - truth.v[:, 0]).norm(dim=-1).max()) < 0.5
 
 
+def flat_plane_errors(particles: int, seed: int, n: int = 64, steps: int = 40) -> tuple[float, float]:
+    """Mean |altitude error| [m] and |velocity error| [m/s] of the filter over `steps` navigation
+    steps of n descents over the flat plane (seeded starts, 1.5 to 2.5 km up), the prior about
+    the true state (the filter's own sigmas) and the truth flown noise-free."""
+    pf = ParticleFilter(FLAT, FilterConfig(particles=particles, seed=seed))
+    exact = ParticleFilter(FLAT, FilterConfig(particles=1, process_accel_mps2=0.0))
+    g = torch.Generator().manual_seed(7)
+    uniform = torch.rand(n, 2, generator=g, dtype=torch.float64)
+    zero = torch.zeros(n, dtype=torch.float64)
+    r = torch.stack([1000.0 * uniform[:, 0], zero, 1500.0 + 1000.0 * uniform[:, 1]], dim=-1)
+    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
+    m = torch.full((n,), 2000.0, dtype=torch.float64)
+    truth = Particles(r[:, None], v[:, None], torch.zeros(n, 1, dtype=torch.float64), m)
+    belief = pf.initial(r, v, m)
+    thrust = torch.tensor([[0.0, 0.0, 9000.0]] * n, dtype=torch.float64)
+    directions = beam_directions(FLAT.observation, r, v)
+    dz, dv = [], []
+    for step in range(steps):
+        if step:
+            belief, truth = pf.propagate(belief, thrust), exact.propagate(truth, thrust)
+        readings = altimeter_readings(FLAT.observation, FlatPlane(), truth.r[:, 0], truth.v[:, 0])
+        belief = pf.update(belief, readings, directions)
+        r_hat, v_hat = pf.estimate(belief)
+        belief = pf.resample(belief)
+        dz.append((r_hat[:, 2] - truth.r[:, 0, 2]).abs())
+        dv.append((v_hat - truth.v[:, 0]).norm(dim=-1))
+    return float(torch.stack(dz).mean()), float(torch.stack(dv).mean())
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_estimate_error_shrinks_as_the_particle_count_grows(seed):
+    """16 against 128 particles on the same 64 flat-plane descents (the filter's seed fixed):
+    measured about 10 m / 0.32 m/s against 1.8 m / 0.10 m/s for seeds 0 to 2, so halving is
+    a margin of more than 2 on what a particle count 8x larger gives."""
+    z16, v16 = flat_plane_errors(16, seed)
+    z128, v128 = flat_plane_errors(128, seed)
+    assert z128 < 0.5 * z16 and v128 < 0.5 * v16
+
+
+def test_drdv_pf_lands_the_first_exp6_test_episodes(tmp_path):
+    """Six exp6 test episodes flown on the filter's estimate (64 particles, the default) all
+    touch down, each within 10 m of the target and at under 1 m/s: on 200 episodes the row missed
+    by 1.4 m on the mean and 11 m at most with a 1.7 m mean estimate error at the end
+    (docs/findings.md), and 10 m is about the paper's best exp6 mean miss (GRU-60, 7.9 m),
+    so a larger miss here means the filter has lost the lander, not bad luck. DR/DV flies
+    the authors' nominal gravity (0.01 m/s^2: tmp_path has no exp5 tuning), which touches down
+    at 0.43 m/s on the mean with the true state (50 episodes; 0.02 tuned), and 0.3 to 0.6 m/s
+    here: 1 m/s leaves the estimate error a margin without letting a crash through."""
+    spec = experiments.get_variant("exp6")
+    df, _ = evaluation.run_episodes(spec.sim, drdv_pf_controller(spec, tmp_path), 6, 0)
+    assert (df["outcome"] == "landed").all()
+    assert df["r_f_norm_m"].max() < 10.0 and df["v_f_norm_mps"].max() < 1.0
+
+
 def test_systematic_resampling_draws_each_particle_floor_or_ceil_of_p_w():
     generator = torch.Generator().manual_seed(3)
     weights = torch.rand(50, 16, generator=generator, dtype=torch.float64) ** 4
