@@ -22,44 +22,16 @@ from gnc_meta.sim.surfaces import FlatPlane
 FLAT = LanderSpec(observation=AltimeterSpec(beams=RADAR_FOUR, pointing=NADIR, surface=FlatPlane()))
 
 
-def test_filter_recovers_altitude_and_velocity_over_a_flat_plane():
-    n, p = 8, 128
-    pf = ParticleFilter(FLAT, FilterConfig(particles=p, seed=1))
+def fly_over_flat_plane(pf: ParticleFilter, r: torch.Tensor, v: torch.Tensor, prior_r: torch.Tensor,
+                        prior_v: torch.Tensor, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The filter `pf` over `steps` navigation steps of descents from r, v (n, 3) over the flat
+    plane, its prior about prior_r, prior_v, the truth flown noise-free at about hover thrust
+    (~ -1 m/s^2 net). Returns |altitude error| [m] and |velocity error| [m/s] (steps, n)."""
+    n = r.shape[0]
     exact = ParticleFilter(FLAT, FilterConfig(particles=1, process_accel_mps2=0.0))  # the truth's dynamics
-    r = torch.tensor([[100.0 * i, 0.0, 2000.0 + 20 * i] for i in range(n)], dtype=torch.float64)
-    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
     m = torch.full((n,), 2000.0, dtype=torch.float64)
     truth = Particles(r[:, None], v[:, None], torch.zeros(n, 1, dtype=torch.float64), m)
-    # The prior is off by 2 sigma in altitude and vertical speed: the readings must correct it.
-    belief = pf.initial(r + torch.tensor([0.0, 0.0, 200.0]), v + torch.tensor([0.0, 0.0, 2.0]), m)
-    thrust = torch.tensor([[0.0, 0.0, 9000.0]] * n, dtype=torch.float64)  # about hover: ~ -1 m/s^2 net
-    directions = beam_directions(FLAT.observation, r, v)
-    for step in range(60):
-        if step:
-            belief, truth = pf.propagate(belief, thrust), exact.propagate(truth, thrust)
-        readings = altimeter_readings(FLAT.observation, FlatPlane(), truth.r[:, 0], truth.v[:, 0])
-        belief = pf.update(belief, readings, directions)
-        r_hat, v_hat = pf.estimate(belief)
-        belief = pf.resample(belief)
-    # Prior errors 200 m and 2 m/s; the horizontal position is unobservable over a plane.
-    assert float((r_hat[:, 2] - truth.r[:, 0, 2]).abs().max()) < 10.0
-    assert float((v_hat - truth.v[:, 0]).norm(dim=-1).max()) < 0.5
-
-
-def flat_plane_errors(particles: int, seed: int, n: int = 64, steps: int = 40) -> tuple[float, float]:
-    """Mean |altitude error| [m] and |velocity error| [m/s] of the filter over `steps` navigation
-    steps of n descents over the flat plane (seeded starts, 1.5 to 2.5 km up), the prior about
-    the true state (the filter's own sigmas) and the truth flown noise-free."""
-    pf = ParticleFilter(FLAT, FilterConfig(particles=particles, seed=seed))
-    exact = ParticleFilter(FLAT, FilterConfig(particles=1, process_accel_mps2=0.0))
-    g = torch.Generator().manual_seed(7)
-    uniform = torch.rand(n, 2, generator=g, dtype=torch.float64)
-    zero = torch.zeros(n, dtype=torch.float64)
-    r = torch.stack([1000.0 * uniform[:, 0], zero, 1500.0 + 1000.0 * uniform[:, 1]], dim=-1)
-    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
-    m = torch.full((n,), 2000.0, dtype=torch.float64)
-    truth = Particles(r[:, None], v[:, None], torch.zeros(n, 1, dtype=torch.float64), m)
-    belief = pf.initial(r, v, m)
+    belief = pf.initial(prior_r, prior_v, m)
     thrust = torch.tensor([[0.0, 0.0, 9000.0]] * n, dtype=torch.float64)
     directions = beam_directions(FLAT.observation, r, v)
     dz, dv = [], []
@@ -72,16 +44,34 @@ def flat_plane_errors(particles: int, seed: int, n: int = 64, steps: int = 40) -
         belief = pf.resample(belief)
         dz.append((r_hat[:, 2] - truth.r[:, 0, 2]).abs())
         dv.append((v_hat - truth.v[:, 0]).norm(dim=-1))
-    return float(torch.stack(dz).mean()), float(torch.stack(dv).mean())
+    return torch.stack(dz), torch.stack(dv)
+
+
+def test_filter_recovers_altitude_and_velocity_over_a_flat_plane():
+    n = 8
+    r = torch.tensor([[100.0 * i, 0.0, 2000.0 + 20 * i] for i in range(n)], dtype=torch.float64)
+    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
+    # The prior is off by 2 sigma in altitude and vertical speed: the readings must correct it.
+    dz, dv = fly_over_flat_plane(ParticleFilter(FLAT, FilterConfig(particles=128, seed=1)), r, v,
+                                 r + torch.tensor([0.0, 0.0, 200.0]), v + torch.tensor([0.0, 0.0, 2.0]), 60)
+    # Prior errors 200 m and 2 m/s; the horizontal position is unobservable over a plane.
+    assert float(dz[-1].max()) < 10.0
+    assert float(dv[-1].max()) < 0.5
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_estimate_error_shrinks_as_the_particle_count_grows(seed):
-    """16 against 128 particles on the same 64 flat-plane descents (the filter's seed fixed):
-    measured about 10 m / 0.32 m/s against 1.8 m / 0.10 m/s for seeds 0 to 2, so halving is
-    a margin of more than 2 on what a particle count 8x larger gives."""
-    z16, v16 = flat_plane_errors(16, seed)
-    z128, v128 = flat_plane_errors(128, seed)
+    """16 against 128 particles on the same 64 flat-plane descents (seeded starts 1.5 to 2.5 km
+    up, the prior about the true state with the filter's own sigmas, its seed fixed), mean
+    errors over 40 steps: measured about 10 m / 0.32 m/s against 1.8 m / 0.10 m/s for seeds 0
+    to 2, so halving leaves a margin of more than 2 on what 8x the particles gives."""
+    n = 64
+    uniform = torch.rand(n, 2, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    r = torch.stack([1000.0 * uniform[:, 0], torch.zeros(n, dtype=torch.float64), 1500.0 + 1000.0 * uniform[:, 1]], -1)
+    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
+    errors = [fly_over_flat_plane(ParticleFilter(FLAT, FilterConfig(particles=p, seed=seed)), r, v, r, v, 40)
+              for p in (16, 128)]
+    (z16, v16), (z128, v128) = ((float(dz.mean()), float(dv.mean())) for dz, dv in errors)
     assert z128 < 0.5 * z16 and v128 < 0.5 * v16
 
 
