@@ -33,6 +33,7 @@ def plot(experiment: str, episodes: int, means: dict[int, dict[str, float]], pat
 
     matplotlib.use("Agg")  # files only
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     counts = sorted(means)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -41,6 +42,7 @@ def plot(experiment: str, episodes: int, means: dict[int, dict[str, float]], pat
             ax.plot(counts, [means[p][column] for p in counts], marker="o", label=label)
         ax.set(xscale="log", yscale="log", xlabel="particles per episode", ylabel=f"mean over episodes ({unit})")
         ax.set_xticks(counts, [str(p) for p in counts])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # only the counts run
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(f"{experiment} drdv-pf: miss and navigation error against the particle count "
