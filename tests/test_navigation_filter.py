@@ -22,28 +22,72 @@ from gnc_meta.sim.surfaces import FlatPlane
 FLAT = LanderSpec(observation=AltimeterSpec(beams=RADAR_FOUR, pointing=NADIR, surface=FlatPlane()))
 
 
-def test_filter_recovers_altitude_and_velocity_over_a_flat_plane():
-    n, p = 8, 128
-    pf = ParticleFilter(FLAT, FilterConfig(particles=p, seed=1))
+def fly_over_flat_plane(pf: ParticleFilter, r: torch.Tensor, v: torch.Tensor, prior_r: torch.Tensor,
+                        prior_v: torch.Tensor, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The filter `pf` over `steps` navigation steps of descents from r, v (n, 3) over the flat
+    plane, its prior about prior_r, prior_v, the truth flown noise-free at about hover thrust
+    (~ -1 m/s^2 net). Returns |altitude error| [m] and |velocity error| [m/s] (steps, n)."""
+    n = r.shape[0]
     exact = ParticleFilter(FLAT, FilterConfig(particles=1, process_accel_mps2=0.0))  # the truth's dynamics
-    r = torch.tensor([[100.0 * i, 0.0, 2000.0 + 20 * i] for i in range(n)], dtype=torch.float64)
-    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
     m = torch.full((n,), 2000.0, dtype=torch.float64)
     truth = Particles(r[:, None], v[:, None], torch.zeros(n, 1, dtype=torch.float64), m)
-    # The prior is off by 2 sigma in altitude and vertical speed: the readings must correct it.
-    belief = pf.initial(r + torch.tensor([0.0, 0.0, 200.0]), v + torch.tensor([0.0, 0.0, 2.0]), m)
-    thrust = torch.tensor([[0.0, 0.0, 9000.0]] * n, dtype=torch.float64)  # about hover: ~ -1 m/s^2 net
+    belief = pf.initial(prior_r, prior_v, m)
+    thrust = torch.tensor([[0.0, 0.0, 9000.0]] * n, dtype=torch.float64)
     directions = beam_directions(FLAT.observation, r, v)
-    for step in range(60):
+    dz, dv = [], []
+    for step in range(steps):
         if step:
             belief, truth = pf.propagate(belief, thrust), exact.propagate(truth, thrust)
         readings = altimeter_readings(FLAT.observation, FlatPlane(), truth.r[:, 0], truth.v[:, 0])
         belief = pf.update(belief, readings, directions)
         r_hat, v_hat = pf.estimate(belief)
         belief = pf.resample(belief)
+        dz.append((r_hat[:, 2] - truth.r[:, 0, 2]).abs())
+        dv.append((v_hat - truth.v[:, 0]).norm(dim=-1))
+    return torch.stack(dz), torch.stack(dv)
+
+
+def test_filter_recovers_altitude_and_velocity_over_a_flat_plane():
+    n = 8
+    r = torch.tensor([[100.0 * i, 0.0, 2000.0 + 20 * i] for i in range(n)], dtype=torch.float64)
+    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
+    # The prior is off by 2 sigma in altitude and vertical speed: the readings must correct it.
+    dz, dv = fly_over_flat_plane(ParticleFilter(FLAT, FilterConfig(particles=128, seed=1)), r, v,
+                                 r + torch.tensor([0.0, 0.0, 200.0]), v + torch.tensor([0.0, 0.0, 2.0]), 60)
     # Prior errors 200 m and 2 m/s; the horizontal position is unobservable over a plane.
-    assert float((r_hat[:, 2] - truth.r[:, 0, 2]).abs().max()) < 10.0
-    assert float((v_hat - truth.v[:, 0]).norm(dim=-1).max()) < 0.5
+    assert float(dz[-1].max()) < 10.0
+    assert float(dv[-1].max()) < 0.5
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_estimate_error_shrinks_as_the_particle_count_grows(seed):
+    """16 against 128 particles on the same 64 flat-plane descents (seeded starts 1.5 to 2.5 km
+    up, the prior about the true state with the filter's own sigmas, its seed fixed), mean
+    errors over 40 steps: measured about 10 m / 0.32 m/s against 1.8 m / 0.10 m/s for seeds 0
+    to 2, so halving leaves a margin of more than 2 on what 8x the particles gives."""
+    n = 64
+    uniform = torch.rand(n, 2, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    r = torch.stack([1000.0 * uniform[:, 0], torch.zeros(n, dtype=torch.float64), 1500.0 + 1000.0 * uniform[:, 1]], -1)
+    v = torch.tensor([[-20.0, 5.0, -60.0]] * n, dtype=torch.float64)
+    errors = [fly_over_flat_plane(ParticleFilter(FLAT, FilterConfig(particles=p, seed=seed)), r, v, r, v, 40)
+              for p in (16, 128)]
+    (z16, v16), (z128, v128) = ((float(dz.mean()), float(dv.mean())) for dz, dv in errors)
+    assert z128 < 0.5 * z16 and v128 < 0.5 * v16
+
+
+def test_drdv_pf_lands_the_first_exp6_test_episodes(tmp_path):
+    """Six exp6 test episodes flown on the filter's estimate (64 particles, the default) all
+    touch down, each within 10 m of the target and at under 1 m/s: on 200 episodes the row missed
+    by 1.4 m on the mean and 11 m at most with a 1.7 m mean estimate error at the end
+    (docs/findings.md), and 10 m is about the paper's best exp6 mean miss (GRU-60, 7.9 m),
+    so a larger miss here means the filter has lost the lander, not bad luck. DR/DV flies
+    the authors' nominal gravity (0.01 m/s^2: tmp_path has no exp5 tuning), which touches down
+    at 0.43 m/s on the mean with the true state (50 episodes; 0.02 tuned), and 0.3 to 0.6 m/s
+    here: 1 m/s leaves the estimate error a margin without letting a crash through."""
+    spec = experiments.get_variant("exp6")
+    df, _ = evaluation.run_episodes(spec.sim, drdv_pf_controller(spec, tmp_path), 6, 0)
+    assert (df["outcome"] == "landed").all()
+    assert df["r_f_norm_m"].max() < 10.0 and df["v_f_norm_mps"].max() < 1.0
 
 
 def test_systematic_resampling_draws_each_particle_floor_or_ceil_of_p_w():
