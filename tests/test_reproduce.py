@@ -198,6 +198,14 @@ def awaits_issue_33(spec, policy: str, results: Path) -> bool:
     return bool(changed) and all(d.startswith(ISSUE_33_SIM_FIELDS) for d in changed)
 
 
+def with_trim(reason: str) -> str:
+    """A difference list with trim_chunks switched on as well: the training fields sorted by
+    name (as train.run_differences lists them), the other keys (sim) after them."""
+    parts = reason.split("; ")
+    fields = sorted([x for x in parts if ":" in x] + ["trim_chunks: False -> True"])
+    return "; ".join(fields + [x for x in parts if ":" not in x])
+
+
 def test_committed_results_are_up_to_date():
     """A fresh clone's results: the steps of every committed table row are done (nothing
     would retrain or re-evaluate), so the code still accepts what produced them. The exceptions
@@ -205,7 +213,8 @@ def test_committed_results_are_up_to_date():
     per-gate weight init, before the authors' stacked draw became the default; the exp3 rows
     awaiting the issue-33 retraining (`awaits_issue_33`: the constraint, terrain and target
     height); and the exp6 rows trained before their critic became the authors' privileged GRU
-    (issue 34). Reproduce retrains them all."""
+    (issue 34); both also before their experiments' trimmed update (issue 32). Reproduce
+    retrains them all."""
     from gnc_meta.reporting import tables
 
     another = "trained with another configuration ({})"
@@ -226,6 +235,8 @@ def test_committed_results_are_up_to_date():
                 reasons |= {"sim", f"{per_gate}; sim"}
             if spec.name in ("exp6", "exp6-radar"):
                 reasons |= {critic, f"{critic}; {per_gate}"}
+            if spec.trim_chunks:  # the sensor experiments' faster update (issue 32), set since
+                reasons = {with_trim(r) for r in reasons}
             if p.reason in {another.format(r) for r in reasons}:
                 allowed.add(p.step.policy)
         stale += [f"{p.step.id}: {p.reason}" for p in planned if p.todo and p.step.kind != "table"
