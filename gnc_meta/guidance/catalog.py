@@ -37,7 +37,7 @@ class PolicyId:
         if self.kind == "drdv":
             return "DR/DV"
         if self.kind == "drdv-pf":
-            return "DR/DV + particle filter"
+            return "DR/DV + filter"  # as short as the other rows: the tables fit 80 columns
         if self.kind == "mlp":
             return "RL"
         if self.kind == "external":

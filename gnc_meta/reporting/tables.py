@@ -297,7 +297,7 @@ def touchdown_heights(table: Table) -> str | None:
 
 
 def navigation_errors(table: Table) -> str | None:
-    """'DR/DV + particle filter 9.4 / 27.4 m, 0.20 / 0.23 m/s': mean navigation error at the end
+    """'DR/DV + filter 9.4 / 27.4 m, 0.20 / 0.23 m/s': mean navigation error at the end
     / RMS over the descent, of the rows with their own navigation (drdv-pf); None if none has."""
     if "nav_r_f" not in table.frame:
         return None
