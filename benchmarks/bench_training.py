@@ -73,7 +73,6 @@ from gnc_meta.learning.ppo import PPO, collect, lander_factory
 from gnc_meta.learning.train import concurrent_update, config_for, load_checkpoint
 from gnc_meta.sim.lander import LanderSim
 
-POLICIES = ("mlp", "gru1", "gru20", "gru60")  # exp1's learned rows (the sb3 comparison's)
 
 
 def label(policy_name: str) -> str:
@@ -184,7 +183,11 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
     concurrent = concurrent_update()  # as `gnc-meta train` decides
     rollout_s, eager_s, update_s, sequential_s, steps, lengths = [], [], [], [], [], []
     split: dict[str, float] = {}
-    add = lambda parts: [split.__setitem__(k, split.get(k, 0.0) + v) for k, v in parts.items()]  # noqa: E731
+
+    def add(parts: dict[str, float]) -> None:
+        for key, seconds in parts.items():
+            split[key] = split.get(key, 0.0) + seconds
+
     cpu0 = time.process_time()
     for _ in range(updates):
         if mode != "eager":  # the reference: the same rollout, eager, on copies of the generators
