@@ -74,7 +74,7 @@ def drdv_pf_controller(spec: ExperimentSpec, results_dir: Path, particles: int |
 
 def load_controller(spec: ExperimentSpec, policy: PolicyId, results_dir: Path, seed: int = 0) -> Controller:
     if policy.kind == "drdv-pf":
-        return drdv_pf_controller(spec, results_dir)
+        return drdv_pf_controller(spec, results_dir, policy.particles)
     if policy.kind == "drdv":
         if spec.drdv is None:
             raise PolicyNotAvailable(f"DR/DV is not a baseline of {spec.name} (the paper compares none there)")

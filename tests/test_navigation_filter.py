@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import pytest
 import torch
+from cli_helpers import assert_ok, assert_user_error, invoke
 
 from gnc_meta import evaluation, experiments
 from gnc_meta.controllers import PolicyNotAvailable, drdv_pf_controller, load_controller
-from gnc_meta.guidance.catalog import parse_policy
-from gnc_meta.guidance.filter_config import BadParticleCount, FilterConfig, check_particles
+from gnc_meta.guidance.catalog import parse_policy, sort_key
+from gnc_meta.guidance.filter_config import DEFAULT_PARTICLES, BadParticleCount, FilterConfig, check_particles
 from gnc_meta.guidance.particle_filter import (ParticleFilter, Particles, effective_sample_size,
                                                systematic_indices)
 from gnc_meta.sim.sensors import NADIR, RADAR_FOUR, AltimeterSpec, altimeter_readings, beam_directions
@@ -137,6 +139,30 @@ def test_drdv_pf_is_a_policy_of_the_sensor_experiments_only(tmp_path):
     assert pid.name == "drdv-pf" and not pid.learned
     with pytest.raises(PolicyNotAvailable, match="altimeter"):
         load_controller(experiments.get_variant("exp1"), pid, tmp_path)
+
+
+def test_a_particle_count_names_its_own_row():
+    pid = parse_policy("drdv-pf256")
+    assert pid.name == "drdv-pf256" and pid.particles == 256 and "256" in pid.label
+    assert parse_policy(f"drdv-pf{DEFAULT_PARTICLES}") == parse_policy("drdv-pf")  # one name for the default row
+    names = ["drdv-pf256", "drdv-pf", "drdv-pf16", "mlp"]
+    assert sorted(names, key=sort_key) == ["drdv-pf16", "drdv-pf", "drdv-pf256", "mlp"]
+    with pytest.raises(BadParticleCount):
+        parse_policy("drdv-pf0")
+
+
+@pytest.mark.parametrize("row, needle", [("drdv-pf0", "positive integer"), ("drdv-pf-5", "positive integer"),
+                                         ("drdv-pf1000", "at most")])
+def test_evaluate_refuses_a_bad_particle_count_before_any_work(tmp_path, row, needle):
+    assert_user_error(invoke("evaluate", "exp6", "-p", row, "--results-dir", tmp_path), needle)
+    assert not any(tmp_path.iterdir())  # nothing made
+
+
+def test_evaluate_with_a_particle_count_writes_its_own_row(tmp_path):
+    assert_ok(invoke("evaluate", "exp6", "-p", "drdv-pf8", "-n", 4, "--results-dir", tmp_path))
+    manifest = json.loads((tmp_path / "exp6" / "drdv-pf8" / "manifest.json").read_text())
+    assert manifest["policy"] == "drdv-pf8" and manifest["controller"]["filter"]["particles"] == 8
+    assert not (tmp_path / "exp6" / "drdv-pf").exists()
 
 
 def test_drdv_pf_evaluation_writes_navigation_columns(tmp_path):

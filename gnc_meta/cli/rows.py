@@ -46,7 +46,8 @@ def evaluate(
     experiment: Optional[List[str]] = typer.Argument(
         None, help="Experiments to evaluate (default: every experiment with something to evaluate)."),
     policy: Optional[List[str]] = typer.Option(
-        None, "--policy", "-p", help="drdv, mlp or gru<T> (repeatable; default: DR/DV and every trained policy found)."),
+        None, "--policy", "-p", help="drdv, drdv-pf (DR/DV on a particle filter, the sensor experiments; drdv-pf<N>: with N "
+        "particles, its own row), mlp or gru<T> (repeatable; default: DR/DV and every trained policy found)."),
     episodes: int = typer.Option(10_000, "--episodes", "-n", help="Test episodes per policy (the paper: 10,000)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the test episodes (same seed: same episodes, same numbers)."),
     threads: int = typer.Option(1, "--threads", help="Torch CPU threads. One by default, so that the numbers do not "
@@ -81,6 +82,7 @@ def evaluate(
     from gnc_meta.common.io import ensure_dir
     from gnc_meta.controllers import available_policies, load_controller, trained_seeds
     from gnc_meta.guidance.catalog import parse_policy
+    from gnc_meta.guidance.filter_config import DEFAULT_PARTICLES, check_particles
 
     # Every check that needs no torch comes first (its import takes 1.5 to 2 s).
     positive("--episodes", episodes)
@@ -91,6 +93,8 @@ def evaluate(
     specs = [get_experiment(name) for name in unique(experiment)] if experiment else list(experiments.REGISTRY.values())
     chosen = [parse_policy(p) for p in policy] if policy else None
     for pid in chosen or ():
+        if pid.kind == "drdv-pf":  # episodes x particles must fit in memory at once
+            check_particles(pid.particles or DEFAULT_PARTICLES, episodes)
         if pid.kind == "external":
             raise UserError(f"{pid.name} is the row of an agent trained elsewhere: give its file with "
                             "--policy-file FILE, and leave the row out of --policy")

@@ -1,6 +1,7 @@
 """Policy names: 'drdv', 'drdv-pf' (DR/DV on a particle filter fed by the altimeter or LIDAR
-readings; the sensor experiments only), 'mlp' (the paper's "RL"), 'gruT' (T-step meta-RL) and
-'ext-NAME' (an agent trained elsewhere, evaluated with `gnc-meta evaluate --policy-file`)."""
+readings; the sensor experiments only; 'drdv-pfN': the same with N particles instead of the
+default, its own row), 'mlp' (the paper's "RL"), 'gruT' (T-step meta-RL) and 'ext-NAME' (an
+agent trained elsewhere, evaluated with `gnc-meta evaluate --policy-file`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import re
 from dataclasses import dataclass
 
 from gnc_meta.common.errors import UserError
+from gnc_meta.guidance.filter_config import DEFAULT_PARTICLES, check_particles
 
 KINDS = ("drdv", "drdv-pf", "mlp", "gru", "external")  # the policy kinds, in the tables' order
 UNROLL_STEPS = (1, 20, 60, 120, 200)  # the unroll lengths the paper reports
@@ -25,11 +27,14 @@ class PolicyId:
     kind: str  # one of KINDS
     steps: int | None = None  # GRU unroll length T
     tag: str | None = None  # an external agent's name
+    particles: int | None = None  # drdv-pf: a particle count other than the default (None: the default)
 
     @property
     def name(self) -> str:
         if self.kind == "external":
             return EXTERNAL_PREFIX + self.tag
+        if self.kind == "drdv-pf" and self.particles is not None:
+            return f"drdv-pf{self.particles}"
         return f"gru{self.steps}" if self.kind == "gru" else self.kind
 
     @property
@@ -37,7 +42,8 @@ class PolicyId:
         if self.kind == "drdv":
             return "DR/DV"
         if self.kind == "drdv-pf":
-            return "DR/DV + filter"  # as short as the other rows: the tables fit 80 columns
+            suffix = "" if self.particles is None else f" ({self.particles})"
+            return "DR/DV + filter" + suffix  # as short as the other rows: the tables fit 80 columns
         if self.kind == "mlp":
             return "RL"
         if self.kind == "external":
@@ -51,17 +57,23 @@ class PolicyId:
 
 
 def parse_policy(text: str) -> PolicyId:
-    """'drdv' | 'drdv-pf' | 'mlp' | 'gru<T>' (T >= 1) | 'ext-<name>' -> PolicyId."""
+    """'drdv' | 'drdv-pf' | 'drdv-pf<N>' (N >= 1 particles) | 'mlp' | 'gru<T>' (T >= 1) |
+    'ext-<name>' -> PolicyId. 'drdv-pf<N>' with the default count is the 'drdv-pf' row itself."""
     name = text.strip().lower()
     if name in ("drdv", "drdv-pf", "mlp"):
         return PolicyId(name)
+    match = re.fullmatch(r"drdv-pf(-?\d+)", name)
+    if match:
+        particles = int(match.group(1))
+        check_particles(particles)  # one line for 0 or a negative count
+        return PolicyId("drdv-pf", particles=None if particles == DEFAULT_PARTICLES else particles)
     match = re.fullmatch(r"gru(\d+)", name)
     if match and int(match.group(1)) >= 1:
         return PolicyId("gru", int(match.group(1)))
     tag = name[len(EXTERNAL_PREFIX):]
     if name.startswith(EXTERNAL_PREFIX) and _EXTERNAL_TAG.fullmatch(tag):
         return PolicyId("external", tag=tag)
-    raise UnknownPolicy(f"unknown policy {text!r}; use drdv, drdv-pf, mlp or gru<T> with T >= 1 "
+    raise UnknownPolicy(f"unknown policy {text!r}; use drdv, drdv-pf (drdv-pf<N>: N particles), mlp or gru<T> with T >= 1 "
                         f"(e.g. gru20), "
                         f"or {EXTERNAL_PREFIX}<name> for an agent evaluated with --policy-file")
 
@@ -92,4 +104,5 @@ def sort_key(name: str) -> tuple[int, int, str]:
     if pid.kind not in KINDS:  # a kind added to PolicyId but not here
         raise ValueError(f"policy kind {pid.kind!r} has no place in the tables' order; add it to "
                          f"gnc_meta.guidance.catalog.KINDS (now {', '.join(KINDS)})")
-    return KINDS.index(pid.kind), pid.steps or 0, pid.tag or ""
+    particles = pid.particles or (DEFAULT_PARTICLES if pid.kind == "drdv-pf" else 0)  # filter rows by count
+    return KINDS.index(pid.kind), pid.steps or particles, pid.tag or ""
