@@ -127,3 +127,16 @@ def test_seed_spread_says_which_seeds_reach_each_paper_cell(tmp_path):
     systematic = tables.systematic_cells(tables.seed_spread(spec, tmp_path))
     assert any("|v_f| mean" in line and "seeds 0,1,2" in line for line in systematic)
     assert not any("|r_f|" in line for line in systematic)
+
+
+def test_report_gives_a_filter_rows_navigation_error(tmp_path):
+    from gnc_meta.sim.sensors import AltimeterSpec  # the filter rows fly on altimeter or LIDAR beams
+
+    sensor = next(s for s in experiments.REGISTRY.values() if isinstance(s.sim.observation, AltimeterSpec))
+    assert_ok(invoke("evaluate", sensor.name, "-p", "drdv-pf8", "-n", 4, "--results-dir", tmp_path))
+    assert_ok(invoke("report", "--results-dir", tmp_path))
+    summary = json.loads((layout.row_dir(tmp_path, sensor.name, "drdv-pf8") / layout.SUMMARY_FILE).read_text())
+    error = summary["navigation"]["nav_position_error_f_m"]["mean"]
+    text = (layout.report_dir(tmp_path) / layout.REPORT_MARKDOWN_FILE).read_text()
+    line = next(line for line in text.splitlines() if line.startswith("Navigation error"))
+    assert f"DR/DV + filter (8) {error:.1f} /" in line

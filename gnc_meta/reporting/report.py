@@ -97,6 +97,11 @@ def section(spec: ExperimentSpec, results_dir: Path, out_dir: Path) -> Section:
     h.append(f'<p class="dim">Landed (touchdown): {_e(tables.landed_shares(built[0]))}</p>')
     m += ["Bold: worse than the paper's. Within the landing limits: " + tables.within_limits(built[0]), "",
           "Landed (touchdown): " + tables.landed_shares(built[0]), ""]
+    navigation = tables.navigation_errors(built[0])
+    if navigation:  # the rows that fly on their own estimate (drdv-pf): how wrong it was
+        words = "Navigation error of the filter rows (|r_hat - r| at the end / RMS over the descent, then |v_hat - v|): "
+        h.append(f'<p class="dim">{_e(words + navigation)}</p>')
+        m += [words + navigation, ""]
     for note in tables.not_landed_notes(built[0]) + tables.gru_init_notes(built[0], spec, results_dir):
         h.append(f'<p class="dim">{_e(note)}</p>')
         m += [f"Note: {note}", ""]
