@@ -3,7 +3,8 @@
     python scripts/status_rows.py [EXPERIMENT ...] [--results-dir results] [--write README.md]
 
 Each row: ours (seed 0, the table's row) | paper for |r_f| and |v_f| (mean / sigma / max), the
-share of test episodes within the landing limits, and over every evaluated training seed how
+share of test episodes within the landing limits, the share that touched down at all (the rest
+ended on a constraint, at the time limit or diverged), and over every evaluated training seed how
 the paper's four cells (mean and max of |r_f| and |v_f|) stand: reached by all seeds / some /
 none ("systematic"). A learned row is marked † when `gnc-meta reproduce` would retrain it
 (its training is not the one the code would run now, e.g. another GRU init). With --write,
@@ -43,7 +44,7 @@ def markdown(names, results_dir: Path) -> str:
         spread = tables.seed_spread(spec, results_dir)
         out += [f"**{spec.name}** ({spec.reproduces or 'beyond the paper'}):", "",
                 f"| policy | \\|r_f\\| (m) | paper | \\|v_f\\| ({velocity.unit}) | paper | within limits "
-                "| seeds | cells all / some / none |", "|---|---|---|---|---|---|---|---|"]
+                "| landed | seeds | cells all / some / none |", "|---|---|---|---|---|---|---|---|---|"]
         for policy, row in position.frame.iterrows():
             if row["episodes"] is None or row["episodes"] != row["episodes"]:
                 continue  # a paper row we have not evaluated
@@ -59,7 +60,7 @@ def markdown(names, results_dir: Path) -> str:
                 triple([row[f"paper_{s}"] for s in tables.STATS], position.decimals),
                 triple([vel[f"ours_{s}"] for s in tables.STATS], velocity.decimals),
                 triple([vel[f"paper_{s}"] for s in tables.STATS], velocity.decimals),
-                tables.fmt_percent(row["within_limits"]), seeds, reach]) + " |")
+                tables.fmt_percent(row["within_limits"]), tables.fmt_percent(row["landed"]), seeds, reach]) + " |")
         out.append("")
     return "\n".join(out)
 
