@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+from dataclasses import replace
 import functools
 import math
 import os
@@ -162,6 +163,12 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
     start = "fresh"
     if trained_dir is not None:
         start = load_trained(ppo, trained_dir, exp.name, policy_name)
+    if start == "trained policy, fresh critic":
+        # A fresh critic's advantages stop the policy epochs on KL after one or two, where a real
+        # training late in its run does all 20 (exp6 GRU-60, 24 December 2026: 19.8 on average);
+        # timed with one or two the update looked three times cheaper than it is.
+        ppo.cfg = replace(ppo.cfg, kl_early_stop=math.inf)
+        start += ", every policy epoch"
     make_sim = lander_factory(exp.training_sim, privileged=cfg.privileged)
     install_split(exp.training_sim)
     sim_gen = torch.Generator().manual_seed(seed)
@@ -181,7 +188,7 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
     warmup_s = time.perf_counter() - t0
 
     concurrent = concurrent_update()  # as `gnc-meta train` decides
-    rollout_s, eager_s, update_s, sequential_s, steps, lengths = [], [], [], [], [], []
+    rollout_s, eager_s, update_s, sequential_s, steps, lengths, epochs = [], [], [], [], [], [], []
     split: dict[str, float] = {}
 
     def add(parts: dict[str, float]) -> None:
@@ -210,7 +217,7 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
             add(SPLIT.take())
             del reference
         t1 = time.perf_counter()
-        ppo.update(rollout, concurrent=concurrent)
+        epochs.append(ppo.update(rollout, concurrent=concurrent).policy_epochs)
         update_s.append(time.perf_counter() - t1)
         if not concurrent:
             add(SPLIT.take())
@@ -233,6 +240,7 @@ def bench_ours(exp, policy_name: str, updates: int, seed: int, trained_dir: Path
         "rollout_vs_eager": (sum(eager_s) / sum(rollout_s)) if eager_s else 1.0,
         "warmup_s": warmup_s, "rollout_s": sum(rollout_s) / updates, "update_s": sum(update_s) / updates,
         "sensor_s": mean("sensor"), "policy_epochs_s": mean("policy_epochs"), "value_epochs_s": mean("value_epochs"),
+        "policy_epochs_run": sum(epochs) / updates,
         "cpu_s_per_update": cpu_s / updates, "rollout_length": sum(lengths) / updates,
         "total_s": per_update, "steps": sum(steps), "steps_per_update": sum(steps) / updates,
         "steps_per_s": sum(steps) / total, "rollout_steps_per_s": sum(steps) / sum(rollout_s),
@@ -498,13 +506,15 @@ def main(argv=None) -> None:
           "the real update is concurrent)")
     rows = [[r["label"], f"{r['rollout_length']:,.0f}", f"{r['rollout_s']:.3f}", f"{r['sensor_s']:.3f}",
              f"{r['rollout_s'] - r['sensor_s']:.3f}", f"{r['update_s']:.3f}", f"{r['policy_epochs_s']:.3f}",
-             f"{r['value_epochs_s']:.3f}", "yes" if r["trim_chunks"] else "no", f"{r['cpu_s_per_update']:.3f}",
-             hms(r["projection_cpu_s"])] for r in ours]
+             f"{r['value_epochs_s']:.3f}", f"{r['policy_epochs_run']:.1f}", "yes" if r["trim_chunks"] else "no",
+             f"{r['cpu_s_per_update']:.3f}", hms(r["projection_cpu_s"])] for r in ours]
     print(table(["policy", "lockstep steps", "rollout", "sensor", "sim+policy", "update", "policy epochs",
-                 "value epochs", "trimmed", "CPU s/upd", f"CPU x{budget}"], rows))
+                 "value epochs", "epochs run", "trimmed", "CPU s/upd", f"CPU x{budget}"], rows))
     print("  lockstep steps: the rollout's length (its longest episode). sensor: the ray casts; sim+policy: "
           "the rest of the rollout (simulator, observation, policy step, bookkeeping). CPU s/upd: the "
-          "process's CPU time per timed update (both threads), what a training costs beside another.")
+          "process's CPU time per timed update (both threads), what a training costs beside another. "
+          "epochs run: policy epochs per update (a trained policy with a fresh critic is made to run all "
+          "of them, as late real trainings do).")
 
     # real trainings
     print()
