@@ -1,0 +1,92 @@
+"""One Markdown table for a study: every trained row under a results folder, side by side.
+
+    python scripts/study_table.py results/ablations/exp6-items [--baseline exp6]
+
+A study is a folder of rows trained at one budget (e.g. exp6 and exp6@KEY=VALUE, one item of the
+authors' exp6 at a time), laid out as results/ (EXPERIMENT/POLICY/). Each row: the test miss and
+touchdown speed (mean / sigma / max) with the mean action and, where evaluated, with the trained
+exploration noise (test-noise/), the share landed, the training batches' mean miss over the last
+100 updates, and the critic's explained variance over the second half of training. With
+--baseline, the change of each deterministic mean miss against that experiment's row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from gnc_meta import experiments
+from gnc_meta.common import layout
+from gnc_meta.common.errors import UserError
+
+
+def summary(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def triple(stats: dict, scale: float, decimals: int) -> str:
+    return " / ".join(f"{stats[k] * scale:.{decimals}f}" for k in ("mean", "sigma", "max"))
+
+
+def row_cells(row_dir: Path, speed_scale: float, speed_unit: str) -> tuple[dict, float | None]:
+    det, noisy = summary(row_dir / layout.SUMMARY_FILE), summary(row_dir / layout.TEST_NOISE_DIR / layout.SUMMARY_FILE)
+    curve = pd.read_csv(row_dir / layout.CURVE_FILE)
+    cells = {"episodes trained": f"{int(curve['episodes'].iloc[-1]):,}"}
+    for mode, s in (("mean action", det), ("with noise", noisy)):
+        cells[f"\\|r_f\\| m, {mode}"] = triple(s["position_m"], 1.0, 1) if s else "--"
+        cells[f"\\|v_f\\| {speed_unit}, {mode}"] = triple(s["velocity_mps"], speed_scale, 1) if s else "--"
+    cells["landed"] = f"{det['outcomes']['landed'] / det['episodes']:.1%}" if det else "--"
+    cells["batches, last 100 updates (m)"] = f"{curve['r_mean'].tail(100).mean():.1f}"
+    cells["critic EV, second half"] = f"{curve['explained_variance'].iloc[len(curve) // 2:].mean():.2f}"
+    return cells, (det["position_m"]["mean"] if det else None)
+
+
+def fail(message: str) -> None:
+    print(message, file=sys.stderr)
+    sys.exit(2)
+
+
+def markdown(frame: pd.DataFrame) -> str:
+    lines = ["| " + " | ".join(frame.columns) + " |", "|" + "---|" * len(frame.columns)]
+    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("study", type=Path)
+    parser.add_argument("--baseline", help="experiment whose rows the others are compared with")
+    args = parser.parse_args()
+    if not args.study.is_dir():
+        fail(f"{args.study} is not a folder; give a study's results folder")
+    try:
+        specs = [experiments.get_variant(p.name) for p in sorted(args.study.iterdir()) if p.is_dir()]
+    except UserError as error:  # e.g. a folder laid out POLICY/ rather than EXPERIMENT/POLICY/
+        fail(f"{args.study} is not laid out as EXPERIMENT/POLICY/: {error}")
+    # one speed unit for the study: the paper's for the first experiment that has a paper table
+    unit = next((s.paper.velocity_unit for s in specs if s.paper), "m/s")
+    scale = 100.0 if unit == "cm/s" else 1.0
+    rows, means = [], {}
+    for spec in specs:
+        exp_dir = args.study / spec.name
+        for row_dir in sorted(p for p in exp_dir.iterdir() if (p / layout.CURVE_FILE).exists()):
+            cells, mean = row_cells(row_dir, scale, unit)
+            means[(spec.name, row_dir.name)] = mean
+            rows.append({"experiment": spec.name, "policy": row_dir.name, **cells})
+    if not rows:
+        fail(f"no trained rows under {args.study}; train some first")
+    frame = pd.DataFrame(rows)
+    if args.baseline:
+        def change(r):
+            base, mine = means.get((args.baseline, r["policy"])), means.get((r["experiment"], r["policy"]))
+            return "--" if base is None or mine is None else f"{mine - base:+.1f}"
+        frame["change of the mean miss (m)"] = frame.apply(change, axis=1)
+    print(markdown(frame))
+
+
+if __name__ == "__main__":
+    main()
