@@ -51,8 +51,8 @@ def main() -> None:
         ax.scatter(far["r_f_x"], far["r_f_y"], s=3, c="red", label=f"end, miss > {args.beyond:.0f} m")
         ax.plot(0, 0, marker="*", ms=14, c="yellow", mec="black", label="target")
         ax.set(xlim=(-HALF_WIDTH_M, HALF_WIDTH_M), ylim=(-HALF_WIDTH_M, HALF_WIDTH_M),
-               xlabel="x from the target (m)", ylabel="y from the target (m)",
-               title=f"{row}: {len(far)} of {len(episodes):,} beyond {args.beyond:.0f} m")
+               xlabel="x from the target (m)", ylabel="y from the target (m)")
+        ax.set_title(f"{row}: {len(far)} of {len(episodes):,} beyond {args.beyond:.0f} m", fontsize=9)
         ax.legend(loc="upper right", fontsize=7)
     fig.colorbar(image, ax=axes[0].tolist(), label="elevation (m)", shrink=0.8)
     args.out.parent.mkdir(parents=True, exist_ok=True)
