@@ -46,3 +46,19 @@ def rewrite_summary(path, summary: dict) -> None:
     manifest = json.loads(manifest_path.read_text())
     manifest["files"][path.name] = hashlib.sha256(data).hexdigest()
     manifest_path.write_text(json.dumps(manifest))
+
+
+def run_script(name: str, capsys, monkeypatch, *args):
+    """Run scripts/NAME in this process as its command line would: (exit code, stdout, stderr)."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    monkeypatch.setattr(sys, "argv", [name, *map(str, args)])
+    code = 0
+    try:
+        runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / name), run_name="__main__")
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err

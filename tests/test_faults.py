@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from cli_helpers import assert_ok, assert_user_error, invoke
+from cli_helpers import assert_ok, assert_user_error, invoke, run_script
 
 from gnc_meta import evaluation, experiments
 from gnc_meta.cli.rows import run_app
@@ -698,17 +698,7 @@ def test_small_actions_are_passed_unchanged():
 # ----- 8: scripts/breakdown.py -----------------------------------------------------
 
 def breakdown(capsys, monkeypatch, *args):
-    """Run scripts/breakdown.py in this process: (exit code, stdout, stderr)."""
-    import runpy
-
-    monkeypatch.setattr(sys, "argv", ["breakdown.py", *map(str, args)])
-    code = 0
-    try:
-        runpy.run_path(str(REPO / "scripts" / "breakdown.py"), run_name="__main__")
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return run_script("breakdown.py", capsys, monkeypatch, *args)
 
 
 def test_breakdown_bad_bins_and_truncated_file(tmp_path, evaluated, capsys, monkeypatch):

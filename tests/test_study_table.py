@@ -3,28 +3,18 @@
 from __future__ import annotations
 
 import json
-import runpy
-import sys
 from pathlib import Path
 
 import pandas as pd
 import pytest
+from cli_helpers import run_script
 
 from gnc_meta import experiments
 from gnc_meta.common import layout
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 def run(capsys, monkeypatch, *args):
-    monkeypatch.setattr(sys, "argv", ["study_table.py", *map(str, args)])
-    code = 0
-    try:
-        runpy.run_path(str(REPO / "scripts" / "study_table.py"), run_name="__main__")
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return run_script("study_table.py", capsys, monkeypatch, *args)
 
 
 def write_row(row_dir: Path, miss_mean: float, batch_miss: float, noisy_mean: float | None = None) -> None:
