@@ -24,13 +24,13 @@ from gnc_meta.sim.lander import LanderSim
 EPISODES = 10_000
 
 
-def missing_beams(name: str, seed: int) -> np.ndarray:
-    """(episodes,) the number of beams without a return at the first step."""
+def missing_beams(name: str, seed: int) -> tuple[np.ndarray, int]:
+    """(episodes,) the number of beams without a return at the first step, and the beam count."""
     spec = experiments.get_variant(name)
     sensor = spec.sim.observation
     sim = LanderSim(spec.sim, EPISODES, torch.Generator().manual_seed(seed))
     ranges = sim.observe().vector[:, : sensor.beams.beams].numpy()
-    return (ranges >= sensor.max_range_m).sum(axis=1)
+    return (ranges >= sensor.max_range_m).sum(axis=1), sensor.beams.beams
 
 
 def main() -> None:
@@ -45,17 +45,18 @@ def main() -> None:
     counts = {}
     for name in args.experiments:
         counts[name] = missing_beams(name, args.seed)
+        missing, beams = counts[name]
         print(f"{name}: starts by beams without a return at the first step (0, 1, ...):",
-              np.bincount(counts[name]).tolist())
+              np.bincount(missing, minlength=beams + 1).tolist())
     for row in args.rows:
         name = row.split("/")[0]
-        missing = counts.get(name)
-        if missing is None:
-            missing = counts[name] = missing_beams(name, args.seed)
+        if name not in counts:
+            counts[name] = missing_beams(name, args.seed)
+        missing, beams = counts[name]
         miss = pd.read_csv(args.results_dir / row / layout.EPISODES_FILE)["r_f_norm_m"].to_numpy()
-        blind, seeing = missing == missing.max(), missing < missing.max()
+        blind = missing == beams
         print(f"{row}: all beams missing at the start: {blind.sum()} episodes, miss mean {miss[blind].mean():.1f} m, "
-              f"max {miss[blind].max():.0f} m; the others: mean {miss[seeing].mean():.1f} m, max {miss[seeing].max():.0f} m")
+              f"max {miss[blind].max():.0f} m; the others: mean {miss[~blind].mean():.1f} m, max {miss[~blind].max():.0f} m")
 
 
 if __name__ == "__main__":

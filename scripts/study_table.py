@@ -22,14 +22,15 @@ import pandas as pd
 from gnc_meta import experiments
 from gnc_meta.common import layout
 from gnc_meta.common.errors import UserError
+from gnc_meta.reporting import tables
 
 
 def summary(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def triple(stats: dict, scale: float, decimals: int) -> str:
-    return " / ".join(f"{stats[k] * scale:.{decimals}f}" for k in ("mean", "sigma", "max"))
+def triple(stats: dict, scale: float) -> str:
+    return " / ".join(tables.fmt(stats[k] * scale, 1) for k in tables.STATS)
 
 
 def row_cells(row_dir: Path, speed_scale: float, speed_unit: str) -> tuple[dict, float | None]:
@@ -37,8 +38,8 @@ def row_cells(row_dir: Path, speed_scale: float, speed_unit: str) -> tuple[dict,
     curve = pd.read_csv(row_dir / layout.CURVE_FILE)
     cells = {"episodes trained": f"{int(curve['episodes'].iloc[-1]):,}"}
     for mode, s in (("mean action", det), ("with noise", noisy)):
-        cells[f"\\|r_f\\| m, {mode}"] = triple(s["position_m"], 1.0, 1) if s else "--"
-        cells[f"\\|v_f\\| {speed_unit}, {mode}"] = triple(s["velocity_mps"], speed_scale, 1) if s else "--"
+        cells[f"\\|r_f\\| m, {mode}"] = triple(s["position_m"], 1.0) if s else "--"
+        cells[f"\\|v_f\\| {speed_unit}, {mode}"] = triple(s["velocity_mps"], speed_scale) if s else "--"
     cells["landed"] = f"{det['outcomes']['landed'] / det['episodes']:.1%}" if det else "--"
     cells["batches, last 100 updates (m)"] = f"{curve['r_mean'].tail(100).mean():.1f}"
     cells["critic EV, second half"] = f"{curve['explained_variance'].iloc[len(curve) // 2:].mean():.2f}"
@@ -69,7 +70,7 @@ def main() -> None:
         fail(f"{args.study} is not laid out as EXPERIMENT/POLICY/: {error}")
     # one speed unit for the study: the paper's for the first experiment that has a paper table
     unit = next((s.paper.velocity_unit for s in specs if s.paper), "m/s")
-    scale = 100.0 if unit == "cm/s" else 1.0
+    scale = tables.VELOCITY_SCALE[unit]
     rows, means = [], {}
     for spec in specs:
         exp_dir = args.study / spec.name
