@@ -35,7 +35,7 @@ EXP1_TEST = replace(NOMINAL, vehicle=VehicleSpec(thrust_max_n=24000.0),
                     engine_failure=EngineFailure(probability=0.5, lateral_factor=2.5, vertical_factor=1.5))
 EXP1 = ExperimentSpec(
     name="exp1",
-    options=("lateral_factor", "vertical_factor", "failure_prob"),
+    options=("lateral_factor", "vertical_factor", "failure_prob", "thrust_min"),
     description="Mars landing with engine failure (p = 0.5; lateral / 2.5, vertical / 1.5)",
     sim=EXP1_TEST,
     train_sim=replace(EXP1_TEST, engine_failure=replace(EXP1_TEST.engine_failure, lateral_factor=2.0)),

@@ -91,6 +91,12 @@ def _with_isp(sim: LanderSpec, isp: float) -> LanderSpec:
     return replace(sim, vehicle=replace(sim.vehicle, isp_s=isp))
 
 
+def _with_thrust_min(sim: LanderSpec, newtons: float) -> LanderSpec:
+    if newtons >= sim.vehicle.thrust_max_n:
+        raise BadVariant(f"thrust_min must be below the maximum thrust ({sim.vehicle.thrust_max_n:g} N), got {newtons:g}")
+    return replace(sim, vehicle=replace(sim.vehicle, thrust_min_n=newtons))
+
+
 def _with_asteroid(sim: LanderSpec, **boxes) -> LanderSpec:
     return replace(sim, asteroid=replace(sim.asteroid, **boxes))
 
@@ -135,6 +141,8 @@ SIM_OPTIONS: dict[str, SimOption] = {
                               "a probability from 0 to 1", "Probability of an engine failure per episode (paper: 0.5)."),
     "isp": SimOption(_with_isp, 0.0, False, math.inf, "a finite positive number",
                      "Specific impulse in s (paper: 225, exp2 225 / 6 = 37.5; the authors: 210, exp2 35)."),
+    "thrust_min": SimOption(_with_thrust_min, 0.0, True, math.inf, "a finite thrust >= 0 in N",
+                            "Minimum thrust in N (paper: 2,000; the authors' exp1: 4,000, REFERENCE)."),
     "bias": SimOption(_with_bias, 0.0, False, math.inf, "a finite positive number",
                       "Half-width of the per-axis bias fractions p_r, p_v (paper: 0.1)."),
     "rotation": SimOption(lambda sim, v: _with_asteroid(sim, rotation_radps=_symmetric(v)), 0.0, True, math.inf,
