@@ -35,7 +35,7 @@ EXP1_TEST = replace(NOMINAL, vehicle=VehicleSpec(thrust_max_n=24000.0),
                     engine_failure=EngineFailure(probability=0.5, lateral_factor=2.5, vertical_factor=1.5))
 EXP1 = ExperimentSpec(
     name="exp1",
-    options=("lateral_factor", "vertical_factor", "failure_prob", "thrust_min"),
+    options=("lateral_factor", "vertical_factor", "failure_prob", "thrust_min", "physics"),
     description="Mars landing with engine failure (p = 0.5; lateral / 2.5, vertical / 1.5)",
     sim=EXP1_TEST,
     train_sim=replace(EXP1_TEST, engine_failure=replace(EXP1_TEST.engine_failure, lateral_factor=2.0)),
@@ -57,7 +57,7 @@ EXP1 = ExperimentSpec(
 EXP2_SIM = replace(NOMINAL, vehicle=VehicleSpec(isp_s=225.0 / 6.0))
 EXP2 = ExperimentSpec(
     name="exp2",
-    options=("isp",),
+    options=("isp", "physics"),
     description="Mars landing with high mass variation (Isp / 6, wet/dry 2000/200 kg)",
     sim=EXP2_SIM,
     policies=("drdv", "mlp", "gru1", "gru20", "gru60"),
@@ -79,7 +79,7 @@ EXP4_SIM = replace(NOMINAL, bias=EstimateBias(position=box((-0.1, 0.1), (-0.1, 0
                                               velocity=box((-0.1, 0.1), (-0.1, 0.1), (-0.1, 0.1))))
 EXP4 = ExperimentSpec(
     name="exp4",
-    options=("bias",),
+    options=("bias", "physics"),
     description="Mars landing with state-estimate bias (p_r, p_v ~ U(-0.1, 0.1) per axis)",
     sim=EXP4_SIM,
     policies=("drdv", "mlp", "gru1", "gru20", "gru60"),

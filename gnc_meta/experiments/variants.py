@@ -97,6 +97,15 @@ def _with_thrust_min(sim: LanderSpec, newtons: float) -> LanderSpec:
     return replace(sim, vehicle=replace(sim.vehicle, thrust_min_n=newtons))
 
 
+MARS_PHYSICS = ("paper", "authors")  # the `physics` option's choices
+
+
+def _with_physics(sim: LanderSpec, physics: str) -> LanderSpec:
+    from gnc_meta.experiments.mars import authors_training_sim
+
+    return authors_training_sim(sim) if physics == "authors" else sim
+
+
 def _with_asteroid(sim: LanderSpec, **boxes) -> LanderSpec:
     return replace(sim, asteroid=replace(sim.asteroid, **boxes))
 
@@ -143,6 +152,9 @@ SIM_OPTIONS: dict[str, SimOption] = {
                      "Specific impulse in s (paper: 225, exp2 225 / 6 = 37.5; the authors: 210, exp2 35)."),
     "thrust_min": SimOption(_with_thrust_min, 0.0, True, math.inf, "a finite thrust >= 0 in N",
                             "Minimum thrust in N (paper: 2,000; the authors' exp1: 4,000, REFERENCE)."),
+    "physics": SimOption(_with_physics, 0.0, True, math.inf, "", "Mars physics of the episodes: paper, or "
+                         "authors (the authors' implementation: Isp 210 s, exp1 thrust 4,000 to 24,000 N, disturbance "
+                         "+-0.186 m/s^2, initial mass +-5 %; REFERENCE).", kind="choice", choices=MARS_PHYSICS),
     "bias": SimOption(_with_bias, 0.0, False, math.inf, "a finite positive number",
                       "Half-width of the per-axis bias fractions p_r, p_v (paper: 0.1)."),
     "rotation": SimOption(lambda sim, v: _with_asteroid(sim, rotation_radps=_symmetric(v)), 0.0, True, math.inf,
