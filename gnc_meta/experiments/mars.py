@@ -15,6 +15,7 @@ NOMINAL = LanderSpec()
 
 MARS = ExperimentSpec(
     name="mars",
+    options=("physics",),  # its reference rows were printed on the authors' physics (REFERENCE)
     description="Nominal Mars landing: a_env U(-0.2, 0.2) m/s^2, mass U(1800, 2200) kg",
     sim=NOMINAL,
     policies=("drdv", "mlp", "gru60"),
