@@ -36,6 +36,9 @@ def retest(variant_name: str, policies: list[str], seeds: list[int], results_dir
     if base_name == variant.name:
         raise UserError(f"{variant_name!r} changes nothing; name a variant, e.g. {base_name}@key=value")
     base = experiments.get(base_name)
+    if episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {episodes}")
+    stages.check_before_work(variant, episodes)  # memory, terrain or shape model: before any folder
     lines = []
     for name in policies:
         pid = parse_policy(name)

@@ -36,13 +36,13 @@ def own_value(spec, key):
     from gnc_meta.experiments.variants import SIM_OPTIONS
 
     values = {"thrust_min": spec.sim.vehicle.thrust_min_n, "lateral_factor": spec.sim.engine_failure.lateral_factor,
-              "isp": spec.sim.vehicle.isp_s}
+              "isp": spec.sim.vehicle.isp_s, "physics": "paper"}
     return f"{spec.name}@{key}={SIM_OPTIONS[key].text(values[key])}"
 
 
 def test_retest_flies_the_committed_policy_on_the_same_starts(tmp_path, capsys, monkeypatch):
     spec = committed_row()
-    key = next(k for k in spec.options if k in ("thrust_min", "lateral_factor", "isp"))
+    key = next(k for k in spec.options if k in ("physics", "thrust_min", "lateral_factor", "isp"))
     name = own_value(spec, key)
     code, out, err = run(capsys, monkeypatch, name, "mlp", "--episodes", EPISODES, "--results-dir", RESULTS,
                          "--out-dir", tmp_path / "retest")
@@ -80,10 +80,12 @@ WITH_THRUST_MIN = next(name for name, s in experiments.REGISTRY.items() if "thru
     (("@thrust_min=4000", "mlp", "--seeds", "0,x"), "--seeds"),
     (("@thrust_min=4000", "mlp", "--seeds", "97"), "seed"),
     (("@thrust_min=1e9", "mlp"), "below the maximum thrust"),
+    (("@thrust_min=4000", "mlp", "--episodes", "0"), "--episodes"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, args, needle):
     variant, *rest = args
-    code, _, err = run(capsys, monkeypatch, WITH_THRUST_MIN + variant, *rest, "--episodes", 2,
+    episodes = () if "--episodes" in rest else ("--episodes", 2)
+    code, _, err = run(capsys, monkeypatch, WITH_THRUST_MIN + variant, *rest, *episodes,
                        "--results-dir", RESULTS, "--out-dir", tmp_path)
     assert code == 2 and len(err.strip().splitlines()) == 1 and needle in err, err
     assert not any(tmp_path.iterdir())
