@@ -27,10 +27,11 @@ from gnc_meta.controllers import load_controller
 from gnc_meta.guidance.catalog import parse_policy
 from gnc_meta.pipeline import stages
 
+
 def retest(variant_name: str, policies: list[str], seeds: list[int], results_dir: Path, out_dir: Path,
-           episodes: int = 10_000) -> list[dict]:
+           episodes: int = 10_000) -> None:
     """Evaluate each (policy, seed) of the variant's base experiment on the variant's test
-    episodes; returns one summary line per evaluation."""
+    episodes, printing a line for each."""
     variant = experiments.get_variant(variant_name)
     base_name = variant_name.partition("@")[0]
     if base_name == variant.name:
@@ -39,7 +40,6 @@ def retest(variant_name: str, policies: list[str], seeds: list[int], results_dir
     if episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
     stages.check_before_work(variant, episodes)  # memory, terrain or shape model: before any folder
-    lines = []
     for name in policies:
         pid = parse_policy(name)
         if not pid.learned:
@@ -55,12 +55,9 @@ def retest(variant_name: str, policies: list[str], seeds: list[int], results_dir
             ev = stages.evaluate_row(variant, pid, episodes, 0, out_dir, controller=controller, train_seed=seed,
                                      extra={"trained_on": base.name, "policy_source": str(source)})
             p, v = ev.summary["position_m"], ev.summary["velocity_mps"]
-            lines.append({"policy": pid.name, "seed": seed, "position_m": p, "velocity_mps": v,
-                          "success_rate": ev.summary["success_rate"]})
             print(f"{variant.name} {pid.name} seed {seed}: |r_f| {p['mean']:.2f} / {p['sigma']:.2f} / {p['max']:.2f} m, "
                   f"|v_f| {v['mean']:.3f} / {v['sigma']:.3f} / {v['max']:.2f} m/s, "
                   f"within limits {ev.summary['success_rate']:.2%}", flush=True)
-    return lines
 
 
 def parse_seeds(text: str) -> list[int]:

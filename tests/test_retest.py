@@ -9,11 +9,10 @@ import pandas as pd
 import pytest
 from cli_helpers import run_script
 
-from gnc_meta import experiments
+from gnc_meta import evaluation, experiments
 from gnc_meta.common import layout
-from gnc_meta.guidance.catalog import parse_policy
-from gnc_meta import evaluation
 from gnc_meta.controllers import load_controller
+from gnc_meta.guidance.catalog import parse_policy
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 EPISODES = 12
