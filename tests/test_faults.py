@@ -410,7 +410,7 @@ def good_value(key: str):
         return option.choices[-1]
     if option.kind == "range":
         return (2.0, 3.0)
-    return 3.0 if key != "failure_prob" else 0.25
+    return {"failure_prob": 0.25, "dtm_seam_x_m": 5250.0}.get(key, 3.0)
 
 
 NOT_A_VALUE = {"number": "number", "range": "LOW..HIGH", "choice": "one of"}  # what `@key=abc` is told

@@ -14,7 +14,8 @@ from cli_helpers import assert_ok, assert_user_error, invoke
 from gnc_meta import experiments
 from gnc_meta.experiments import exp3
 from gnc_meta.sim.surfaces import HeightField
-from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, read_terrain, terrain_bytes
+from gnc_meta.experiments.variants import BadVariant
+from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, read_terrain, resolve, terrain_bytes
 from gnc_meta.world import dtm as tr
 
 DATA = Path(__file__).parent / "data" / "dtm"
@@ -190,6 +191,30 @@ def test_default_terrain_regenerates_the_committed_file(default, tmp_path):
         regenerated = read_terrain(out).elevation_m
         assert np.abs(regenerated - default.elevation_m).max() <= tr.DEFAULT.quantum_m + 1e-6
         assert (regenerated != default.elevation_m).mean() < 1e-4
+
+
+def test_a_moved_seam_mirrors_the_map_there_and_keeps_the_target_site(default):
+    """exp3@dtm_seam_x_m=5250: the default map's doubling about x = 5,250 m (10,500 m wide), the
+    same ground under the target and hill top, and the file written again when it differs."""
+    spec = experiments.get_variant("exp3@dtm_seam_x_m=5250")
+    surface = spec.sim.observation.surface
+    moved = read_terrain(surface.path, surface.sha256)
+    z, post = moved.elevation_m, tr.DEFAULT.posting_m
+    seam = round(5250 / post)
+    assert moved.extent_m == (0.0, 10500.0, 0.0, 8000.0) and z.min() == 0.0 and z.max() == pytest.approx(380.0, abs=0.11)
+    np.testing.assert_array_equal(z[:, :seam + 1], z[:, seam:][:, ::-1])
+    assert not np.array_equal(z[:, 700:801], z[:, 800:901][:, ::-1])  # no mirror at the target any more
+    assert moved.elevation_at(4000.0, 4000.0) == pytest.approx(323.3, abs=1e-4)
+    assert moved.elevation_at(*tr.DEFAULT.hill_top_xy_m) == pytest.approx(350.0)
+    west = np.abs(z[:, :700] - default.elevation_m[:, :700])
+    assert np.median(west) < 10.0  # the same relief west of the target, rescaled
+    assert surface.target_m[2] > moved.elevation_at(*surface.target_m[:2]) and moved.covers(surface.cover_m)
+    full = resolve(surface.path)
+    full.write_bytes(b"not a map")
+    assert tr.seam_map.__wrapped__(5250.0) == (surface.path, surface.sha256) and file_sha256(full) == surface.sha256
+    for bad in ("3000", "9000", "nan"):
+        with pytest.raises(BadVariant, match="from 4,000 to 8,000 m"):
+            experiments.get_variant(f"exp3@dtm_seam_x_m={bad}")
 
 
 # ----- bad terrain files where an experiment reads them --------------------------

@@ -43,8 +43,12 @@ EXP3_SIM = LanderSpec(
     glideslope_constraint=GlideslopeConstraint(),
 )
 
+# Beyond the paper: where the map's doubling seam lies (experiments/variants.py), to test its effect.
+TERRAIN_OPTIONS = ("dtm_seam_x_m",)
+
 EXP3 = ExperimentSpec(
     name="exp3",
+    options=TERRAIN_OPTIONS,
     description="Mars landing from four Doppler radar altimeters over a DTM (fast plane-stack range model)",
     sim=EXP3_SIM,
     policies=("mlp", "gru1", "gru20", "gru120", "gru200"),
@@ -75,6 +79,7 @@ POINTING_SIM = replace(
 
 EXP3_POINTING = ExperimentSpec(
     name="exp3-pointing",
+    options=TERRAIN_OPTIONS,
     description="Experiment 3 with the radar beams pointed at the target (they bracket it)",
     sim=POINTING_SIM,
     policies=("mlp", "gru1", "gru20", "gru60", "gru120"),
@@ -98,6 +103,7 @@ SOUTH_TERRAIN = replace(POINTING_TERRAIN, target_m=(4000.0, 1000.0, SOUTH_GROUND
                         cover_m=(3000.0, 5500.0, 0.0, 2000.0))
 EXP3_POINTING_SOUTH = ExperimentSpec(
     name="exp3-pointing-south",
+    options=TERRAIN_OPTIONS,
     description="Experiment 3 target pointing at a site 3 km south, over smoother terrain (paper text, no table)",
     sim=replace(POINTING_SIM, observation=replace(POINTING_SIM.observation, surface=SOUTH_TERRAIN)),
     policies=("mlp", "gru20", "gru60"),

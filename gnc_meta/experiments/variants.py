@@ -140,6 +140,13 @@ def _with_gravity_scale(sim: LanderSpec, scale: float) -> LanderSpec:
                                                high=tuple(scale * m for m in paper.high)))
 
 
+def _with_dtm_seam(sim: LanderSpec, seam_x_m: float) -> LanderSpec:
+    from gnc_meta.world.dtm import seam_map
+
+    path, sha256 = seam_map(seam_x_m)
+    return _with_sensor(sim, surface=replace(sim.observation.surface, path=path, sha256=sha256))
+
+
 _DIVISOR = "a finite divisor of the failed thrust, at least 1"  # a failed engine keeps 1 / factor of its thrust
 SIM_OPTIONS: dict[str, SimOption] = {
     "lateral_factor": SimOption(lambda sim, v: _with_failure(sim, lateral_factor=v), 1.0, True, math.inf, _DIVISOR,
@@ -163,6 +170,10 @@ SIM_OPTIONS: dict[str, SimOption] = {
     "srp": SimOption(lambda sim, v: _with_asteroid(sim, srp_mps2=_symmetric(v)), 0.0, True, math.inf,
                      "a finite number >= 0", "Half-width of the per-axis solar radiation pressure acceleration in "
                      "m/s^2 (paper: 1e-6; 0: none)."),
+    "dtm_seam_x_m": SimOption(_with_dtm_seam, 4000.0, True, 8000.0, "a DTM-frame x from 4,000 to 8,000 m",
+                              "Where the default exp3 map's doubling reflects it, as a DTM-frame x in m (default "
+                              "4,000: the target's north-south line; 5,250: the authors' 10,500-post width, the "
+                              "seam 1,250 m east of the target). The map west of x = 4,000 stays the same."),
     # The asteroid's initial conditions, shaping, gravity and LIDAR, one option per item of the
     # authors' exp6 (REFERENCE, the exp6-authors experiment), so that each can be ablated.
     "speed": SimOption(lambda sim, v: _with_initial(sim, speed_mps=tuple(v)), 0.0, False, math.inf,

@@ -17,6 +17,8 @@ data/dtm/exp3-default.npz; `gnc-meta dtm default` writes it again, the same byte
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 import warnings
 from dataclasses import dataclass
@@ -36,7 +38,12 @@ class DefaultTerrain:
 
     seed: int = 20190603
     posting_m: float = 5.0  # [m] the paper's map had 1 m posts; 5 m keeps the file at ~2 MB
-    half_width_m: float = 4000.0  # x of the half map, doubled by reflection about x = 4000
+    half_width_m: float = 4000.0  # x span of the random draws (hills, and where they sit)
+    # The half map's x extent, where the doubling reflects it (paper: "we doubled the map size by
+    # reflecting the map"; where the authors' seam lies it does not say). 4000: through the
+    # target's north-south line. Beyond half_width_m the map goes on with hills of its own (a
+    # second random stream), so that the map west of x = half_width_m does not change.
+    seam_x_m: float = 4000.0
     height_m: float = 8000.0  # y extent
     target_xy_m: tuple[float, float] = (4000.0, 4000.0)  # paper: target at (4000, 4000, 400) in the DTM frame
     # REFERENCE, Exp3: the authors' map is 323.28 m under the target (323.3 to our decimetre).
@@ -70,7 +77,9 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     """The default map and its stored decimetre values (uint16), from `params` alone."""
     rng = np.random.default_rng(params.seed)
     post = params.posting_m
-    x = np.arange(round(params.half_width_m / post) + 1) * post  # (nx,)
+    if params.seam_x_m < params.half_width_m:
+        raise ValueError(f"the seam ({params.seam_x_m:g} m) must not be west of the draws' span ({params.half_width_m:g} m)")
+    x = np.arange(round(params.seam_x_m / post) + 1) * post  # (nx,)
     y = np.arange(round(params.height_m / post) + 1) * post  # (ny,)
     X, Y = np.meshgrid(x, y)  # (ny, nx)
     # A valley meandering north-south, 1.5 km from the seam, 200 m deep.
@@ -81,6 +90,12 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     # Hills and texture are sums of separable terms, f(x) g(y), summed as matrix products.
     cx, cy = rng.uniform(0, params.half_width_m, params.hills), rng.uniform(0, params.height_m, params.hills)
     amp, width = rng.uniform(20.0, 130.0, params.hills), rng.uniform(120.0, 600.0, params.hills)
+    extra = round(params.hills * (params.seam_x_m - params.half_width_m) / params.half_width_m)
+    if extra:  # the same density of hills east of the draws' span, from their own stream
+        more = np.random.default_rng([params.seed, 1])
+        cx = np.r_[cx, more.uniform(params.half_width_m, params.seam_x_m, extra)]
+        cy = np.r_[cy, more.uniform(0, params.height_m, extra)]
+        amp, width = np.r_[amp, more.uniform(20.0, 130.0, extra)], np.r_[width, more.uniform(120.0, 600.0, extra)]
     gx = np.exp(-(x[None, :] - cx[:, None]) ** 2 / (2 * width[:, None] ** 2))  # (hills, nx)
     gy = amp[:, None] * np.exp(-(y[None, :] - cy[:, None]) ** 2 / (2 * width[:, None] ** 2))  # (hills, ny)
     relief = gy.T @ gx
@@ -103,9 +118,31 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     source = (f"gnc-meta default exp3 terrain (gnc_meta.world.dtm.DefaultTerrain, seed {params.seed}): valley and "
               f"hills, {lo:g} to {hi:g} m, {params.target_ground_m:g} m under the target at ({tx:g}, {ty:g}) m "
               f"on a hill with its {params.hill_top_m:g} m top at {params.hill_top_xy_m}, {post:g} m posts, "
-              "reflected and joined along x")
+              "reflected and joined along x"
+              + (f" about x = {params.seam_x_m:g} m" if params.seam_x_m != params.half_width_m else ""))
     terrain = TerrainMap((raw * params.quantum_m).astype(np.float32), post, (0.0, 0.0), source)
     return terrain, raw
+
+
+GENERATED_DIR = "data/dtm/generated"  # git-ignored: maps the code writes again when they are needed
+
+
+@functools.lru_cache(maxsize=None)
+def seam_map(seam_x_m: float) -> tuple[str, str]:
+    """The default map with its doubling seam at DTM x = `seam_x_m` (DefaultTerrain.seam_x_m):
+    (path, sha256) of its file under GENERATED_DIR, generated here (once a process) and written
+    when the file is absent or differs, so that the file always matches this code."""
+    from gnc_meta.sim.terrain import resolve
+
+    params = dataclasses.replace(DEFAULT, seam_x_m=float(seam_x_m))
+    terrain, raw = generate_default(params)
+    data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
+    sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-seam-{seam_x_m:g}.npz"
+    full = resolve(path)
+    if not full.is_file() or file_sha256(full) != sha:
+        full.parent.mkdir(parents=True, exist_ok=True)
+        io.atomic_write(full, lambda p: p.write_bytes(data))
+    return path, sha
 
 
 def target_hill(z: np.ndarray, X: np.ndarray, Y: np.ndarray, params: DefaultTerrain) -> np.ndarray:
