@@ -173,7 +173,8 @@ SIM_OPTIONS: dict[str, SimOption] = {
     "dtm_seam_x_m": SimOption(_with_dtm_seam, 4000.0, True, 8000.0, "a DTM-frame x from 4,000 to 8,000 m",
                               "Where the default exp3 map's doubling reflects it, as a DTM-frame x in m (default "
                               "4,000: the target's north-south line; 5,250: the authors' 10,500-post width, the "
-                              "seam 1,250 m east of the target). The map west of x = 4,000 stays the same."),
+                              "seam 1,250 m east of the target). West of x = 4,000 the map keeps its relief, rescaled "
+                              "to 0 to 380 m. Moved, it trains worse (docs/findings.md)."),
     # The asteroid's initial conditions, shaping, gravity and LIDAR, one option per item of the
     # authors' exp6 (REFERENCE, the exp6-authors experiment), so that each can be ablated.
     "speed": SimOption(lambda sim, v: _with_initial(sim, speed_mps=tuple(v)), 0.0, False, math.inf,
