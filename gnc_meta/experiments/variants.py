@@ -141,7 +141,7 @@ def _with_gravity_scale(sim: LanderSpec, scale: float) -> LanderSpec:
 
 
 def _with_dtm_seam(sim: LanderSpec, seam_x_m: float) -> LanderSpec:
-    from gnc_meta.world.dtm import seam_map
+    from gnc_meta.sim.default_terrain import seam_map
 
     path, sha256 = seam_map(seam_x_m)
     return _with_sensor(sim, surface=replace(sim.observation.surface, path=path, sha256=sha256))

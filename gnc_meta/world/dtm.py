@@ -7,18 +7,13 @@ crops and resamples to a posting; applies the paper's reflect-and-join doubling
 ("we doubled the map size by reflecting the map and joining it with original map");
 and writes the project's terrain file (gnc_meta.sim.terrain) with its sha256.
 
-`default_terrain` is the map the exp3 experiments use, generated from a seed (the paper's
-HiRISE DTM near Uzboi Vallis is hundreds of MB and cannot be had here): a meandering
-valley between hills, elevations 0 to 380 m, the ground under the target at (4000, 4000) m
-at 323.3 m (the authors' map, REFERENCE) on the flank of a 350 m hill whose top is 200 m north,
-8 km x 8 km after doubling (DEFAULT below). It is committed at
-data/dtm/exp3-default.npz; `gnc-meta dtm default` writes it again, the same bytes.
+The default map the exp3 experiments use, generated from a seed, is
+gnc_meta.sim.default_terrain (below the experiments, so that a variant can generate one); its
+names are importable from here too.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import math
 import warnings
 from dataclasses import dataclass
@@ -27,149 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from gnc_meta.common import io
+from gnc_meta.sim.default_terrain import (  # noqa: F401  (the default map lives below the experiments)
+    DEFAULT, DEFAULT_PATH, GENERATED_DIR, DefaultTerrain, generate_default, reflect_join, seam_map, target_hill,
+    write_default)
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, terrain_bytes
 
 PDS_MISSING_BITS = 0xFF7FFFFB  # HiRISE DTM MISSING_CONSTANT (float32 bits, about -3.4e38)
-
-
-@dataclass(frozen=True)
-class DefaultTerrain:
-    """How the default exp3 map is made (every number of it is here)."""
-
-    seed: int = 20190603
-    posting_m: float = 5.0  # [m] the paper's map had 1 m posts; 5 m keeps the file at ~2 MB
-    half_width_m: float = 4000.0  # x span of the random draws (hills, and where they sit)
-    # The half map's x extent, where the doubling reflects it (paper: "we doubled the map size by
-    # reflecting the map"; where the authors' seam lies it does not say). 4000: through the
-    # target's north-south line. Beyond half_width_m the map goes on with hills of its own (a
-    # second random stream), so that the map west of x = half_width_m does not change.
-    seam_x_m: float = 4000.0
-    height_m: float = 8000.0  # y extent
-    target_xy_m: tuple[float, float] = (4000.0, 4000.0)  # paper: target at (4000, 4000, 400) in the DTM frame
-    # REFERENCE, Exp3: the authors' map is 323.28 m under the target (323.3 to our decimetre).
-    target_ground_m: float = 323.3
-    hill_top_m: float = 350.0  # paper: "50m above the top of a hill at 350m elevation"
-    # Where that hill top is: our choice (REFERENCE puts it near, not under, the target); on the
-    # seam of the doubling, so that the mirror image does not make it two tops.
-    hill_top_xy_m: tuple[float, float] = (4000.0, 4200.0)
-    elevation_range_m: tuple[float, float] = (0.0, 380.0)  # paper: "DTM elevations range from 0 to 380m"
-    quantum_m: float = 0.1  # stored in decimetres (uint16)
-    hills: int = 60  # random Gaussian hills
-    waves: int = 400  # random sinusoids: the rough texture
-    south_smooth_m: float = 2500.0  # below this y the texture and hills fade (the smoother southern site)
-
-
-DEFAULT = DefaultTerrain()
-DEFAULT_PATH = "data/dtm/exp3-default.npz"
-
-
-def reflect_join(elevation: np.ndarray, axis: str = "x") -> np.ndarray:
-    """The map joined with its mirror image along +x (or +y), sharing the seam posts:
-    (ny, nx) -> (ny, 2 nx - 1) for "x"."""
-    if axis == "x":
-        return np.concatenate([elevation, elevation[:, -2::-1]], axis=1)
-    if axis == "y":
-        return np.concatenate([elevation, elevation[-2::-1, :]], axis=0)
-    raise TerrainError(f"--double must be x, y or none, got {axis!r}")
-
-
-def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.ndarray]:
-    """The default map and its stored decimetre values (uint16), from `params` alone."""
-    rng = np.random.default_rng(params.seed)
-    post = params.posting_m
-    if params.seam_x_m < params.half_width_m:
-        raise ValueError(f"the seam ({params.seam_x_m:g} m) must not be west of the draws' span ({params.half_width_m:g} m)")
-    x = np.arange(round(params.seam_x_m / post) + 1) * post  # (nx,)
-    y = np.arange(round(params.height_m / post) + 1) * post  # (ny,)
-    X, Y = np.meshgrid(x, y)  # (ny, nx)
-    # A valley meandering north-south, 1.5 km from the seam, 200 m deep.
-    centre = 2200.0 + 500.0 * np.sin(2 * np.pi * Y / 6000.0 + 0.7)
-    z = 200.0 * (1.0 - np.exp(-((X - centre) / 700.0) ** 2))
-    # Fades the texture and hills towards the south (low y): less terrain diversity there.
-    north = np.clip(Y / params.south_smooth_m, 0.25, 1.0)
-    # Hills and texture are sums of separable terms, f(x) g(y), summed as matrix products.
-    cx, cy = rng.uniform(0, params.half_width_m, params.hills), rng.uniform(0, params.height_m, params.hills)
-    amp, width = rng.uniform(20.0, 130.0, params.hills), rng.uniform(120.0, 600.0, params.hills)
-    extra = round(params.hills * (params.seam_x_m - params.half_width_m) / params.half_width_m)
-    if extra:  # the same density of hills east of the draws' span, from their own stream
-        more = np.random.default_rng([params.seed, 1])
-        cx = np.r_[cx, more.uniform(params.half_width_m, params.seam_x_m, extra)]
-        cy = np.r_[cy, more.uniform(0, params.height_m, extra)]
-        amp, width = np.r_[amp, more.uniform(20.0, 130.0, extra)], np.r_[width, more.uniform(120.0, 600.0, extra)]
-    gx = np.exp(-(x[None, :] - cx[:, None]) ** 2 / (2 * width[:, None] ** 2))  # (hills, nx)
-    gy = amp[:, None] * np.exp(-(y[None, :] - cy[:, None]) ** 2 / (2 * width[:, None] ** 2))  # (hills, ny)
-    relief = gy.T @ gx
-    # Rough texture: sinusoids with random directions, wavelengths 30 m to 1 km, amplitude
-    # 1.2 % of the wavelength; sin(a + b) = sin a cos b + cos a sin b splits x from y.
-    wavelength = np.exp(rng.uniform(np.log(30.0), np.log(1000.0), params.waves))
-    angle, phase = rng.uniform(0, np.pi, params.waves), rng.uniform(0, 2 * np.pi, params.waves)
-    k = 2 * np.pi / wavelength
-    ax = k[:, None] * np.cos(angle)[:, None] * x[None, :] + phase[:, None]  # (waves, nx)
-    by = k[:, None] * np.sin(angle)[:, None] * y[None, :]  # (waves, ny)
-    a = 0.012 * wavelength[:, None]
-    relief += (a * np.cos(by)).T @ np.sin(ax) + (a * np.sin(by)).T @ np.cos(ax)
-    z += north * relief
-    lo, hi = params.elevation_range_m
-    z = lo + (hi - lo) * (z - z.min()) / (z.max() - z.min())
-    z = target_hill(z, X, Y, params)
-    z = np.clip(z, lo, hi)
-    tx, ty = params.target_xy_m
-    raw = np.round(reflect_join(z) / params.quantum_m).astype(np.uint16)
-    source = (f"gnc-meta default exp3 terrain (gnc_meta.world.dtm.DefaultTerrain, seed {params.seed}): valley and "
-              f"hills, {lo:g} to {hi:g} m, {params.target_ground_m:g} m under the target at ({tx:g}, {ty:g}) m "
-              f"on a hill with its {params.hill_top_m:g} m top at {params.hill_top_xy_m}, {post:g} m posts, "
-              "reflected and joined along x"
-              + (f" about x = {params.seam_x_m:g} m" if params.seam_x_m != params.half_width_m else ""))
-    terrain = TerrainMap((raw * params.quantum_m).astype(np.float32), post, (0.0, 0.0), source)
-    return terrain, raw
-
-
-GENERATED_DIR = "data/dtm/generated"  # git-ignored: maps the code writes again when they are needed
-
-
-@functools.lru_cache(maxsize=None)
-def seam_map(seam_x_m: float) -> tuple[str, str]:
-    """The default map with its doubling seam at DTM x = `seam_x_m` (DefaultTerrain.seam_x_m):
-    (path, sha256) of its file under GENERATED_DIR, generated here (once a process) and written
-    when the file is absent or differs, so that the file always matches this code."""
-    from gnc_meta.sim.terrain import resolve
-
-    params = dataclasses.replace(DEFAULT, seam_x_m=float(seam_x_m))
-    terrain, raw = generate_default(params)
-    data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
-    sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-seam-{seam_x_m:g}.npz"
-    full = resolve(path)
-    if not full.is_file() or file_sha256(full) != sha:
-        full.parent.mkdir(parents=True, exist_ok=True)
-        io.atomic_write(full, lambda p: p.write_bytes(data))
-    return path, sha
-
-
-def target_hill(z: np.ndarray, X: np.ndarray, Y: np.ndarray, params: DefaultTerrain) -> np.ndarray:
-    """The half map z (ny, nx) at posts X, Y [m] blended towards the hill-top level with a
-    Gaussian weight w about the hill top: z + w (hill_top - z). At the top w = 1, so the top is
-    exactly hill_top_m and, where the map was below it, nothing rises above it (the top stays the
-    top, the hill keeps some texture on its flanks); the weight's width is the one that gives
-    target_ground_m under the target."""
-    post, (hx, hy), (tx, ty) = params.posting_m, params.hill_top_xy_m, params.target_xy_m
-    ground = z[round(ty / post), round(tx / post)]
-    w_target = (params.target_ground_m - ground) / (params.hill_top_m - ground)
-    if not 0.0 < w_target < 1.0 or (hx, hy) == (tx, ty):
-        raise ValueError(f"no hill from {params.hill_top_m:g} m at {params.hill_top_xy_m} gives "
-                           f"{params.target_ground_m:g} m under the target over the map's {ground:.1f} m")
-    two_sigma2 = ((tx - hx) ** 2 + (ty - hy) ** 2) / np.log(1.0 / w_target)
-    w = np.exp(-((X - hx) ** 2 + (Y - hy) ** 2) / two_sigma2)
-    return z + w * (params.hill_top_m - z)
-
-
-def write_default(path: Path, params: DefaultTerrain = DEFAULT) -> str:
-    """Write the default map to `path`; its sha256."""
-    from gnc_meta.common import io
-
-    terrain, raw = generate_default(params)
-    data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
-    io.atomic_write(path, lambda p: p.write_bytes(data))
-    return io.sha256(data)
 
 
 # ----- import ------------------------------------------------------------------
