@@ -30,7 +30,8 @@ class DefaultTerrain:
     # The half map's x extent, where the doubling reflects it (paper: "we doubled the map size by
     # reflecting the map"; where the authors' seam lies it does not say). 4000: through the
     # target's north-south line. Beyond half_width_m the map goes on with hills of its own (a
-    # second random stream), so that the map west of x = half_width_m does not change.
+    # second random stream), so that west of x = half_width_m it keeps its draws (its heights are
+    # rescaled to elevation_range_m with the rest, so they move by a few metres).
     seam_x_m: float = 4000.0
     height_m: float = 8000.0  # y extent
     target_xy_m: tuple[float, float] = (4000.0, 4000.0)  # paper: target at (4000, 4000, 400) in the DTM frame
@@ -38,7 +39,7 @@ class DefaultTerrain:
     target_ground_m: float = 323.3
     hill_top_m: float = 350.0  # paper: "50m above the top of a hill at 350m elevation"
     # Where that hill top is: our choice (REFERENCE puts it near, not under, the target); on the
-    # seam of the doubling, so that the mirror image does not make it two tops.
+    # default seam, so that the mirror image does not make it two tops.
     hill_top_xy_m: tuple[float, float] = (4000.0, 4200.0)
     elevation_range_m: tuple[float, float] = (0.0, 380.0)  # paper: "DTM elevations range from 0 to 380m"
     quantum_m: float = 0.1  # stored in decimetres (uint16)
