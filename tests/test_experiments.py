@@ -223,6 +223,13 @@ def test_asteroid_ideal_has_no_disturbances():
 
 # ----- asteroid tables in cm/s ---------------------------------------------
 
+@pytest.mark.parametrize("name", ALL)
+def test_velocity_unit_follows_the_body(name):
+    """Asteroid tables print cm/s as the paper's do, also where the paper has no table
+    (exp6-authors, exp6-radar); Mars tables m/s."""
+    spec = REGISTRY[name]
+    assert spec.velocity_unit == ("cm/s" if spec.sim.asteroid else "m/s")
+
 def test_asteroid_velocity_table_in_cm_per_s(tmp_path):
     result = CliRunner().invoke(app, ["evaluate", "asteroid", "--policy", "drdv", "--episodes", "50",
                                       "--results-dir", str(tmp_path)])

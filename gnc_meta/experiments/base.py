@@ -71,6 +71,14 @@ class ExperimentSpec:
     def training_sim(self) -> LanderSpec:
         return self.train_sim or self.sim
 
+    @property
+    def velocity_unit(self) -> str:
+        """The tables' velocity unit: the paper's; where it has no table, its choice for the body
+        (cm/s on an asteroid, m/s on Mars), so that a variant reads like its paper experiment."""
+        if self.paper:
+            return self.paper.velocity_unit
+        return "cm/s" if self.sim.asteroid else "m/s"
+
 
 def drdv_for(sim: LanderSpec) -> DrdvConfig:
     """DR/DV with the nominal gravity and thrust limit of `sim` (paper: true mass at start)."""

@@ -131,7 +131,7 @@ def _build_mode(spec: ExperimentSpec, results_dir: Path, mode: str) -> list[Tabl
     names = sorted(set(ours) | set(paper_rows), key=sort_key)
     if not names:  # no paper row and nothing tested in this mode
         return []
-    unit = paper.velocity_unit if paper else "m/s"
+    unit = spec.velocity_unit
     tables = []
     for quantity, key, scale, caption_default in (
             ("position", "position_m", 1.0, f"{spec.name}: Norm of Terminal Position (m)"),
@@ -215,7 +215,7 @@ def seed_spread(spec: ExperimentSpec, results_dir: Path) -> pd.DataFrame:
     of every learned policy with an evaluated training seed, in the table's units: the seeds,
     seed 0's value, the min / median / max over seeds, the paper's value and `reached`
     (REACHED; "--" where the paper has no value). The table's own row stays seed 0."""
-    unit = spec.paper.velocity_unit if spec.paper else "m/s"
+    unit = spec.velocity_unit
     rows = []
     for name in evaluated_policies(results_dir, spec.name):
         pid = parse_policy(name)
