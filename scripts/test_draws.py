@@ -9,9 +9,11 @@ draw to the next, but a max is set by the few hardest starts a draw happens to h
 cell above the paper's may be the draw as much as the policy. Each evaluation's summary.json and
 manifest.json are kept under results/ablations/test-draws/<experiment>/test-seed<K>/<policy>/
 (the per-episode files are not: 1 MB each); the cells of every draw go to
-results/ablations/test-draws/<experiment>/cells.csv, and a Markdown table is printed: per cell,
+results/ablations/test-draws/<experiment>/cells.csv, and a Markdown table to cells.md beside it
+and to the terminal: per cell,
 the committed value, the min / median / max over all the draws, the paper's value and how many
-draws are at or below it (at the paper's printed precision, as ../shared/tools/paper_gap.py).
+draws are at or below it (at the paper's printed precision, as ../shared/tools/paper_gap.py),
+then paper_gap.py's count for each draw.
 """
 
 from __future__ import annotations
@@ -126,6 +128,13 @@ def markdown(spec, cells: pd.DataFrame, results_dir: Path) -> str:
         hits = f"{sum(at_paper_precision(v, text) for v in values)} of {len(values)}" if text else "--"
         lines.append(f"| {policy} {quantity} {stat} | {tables.fmt(values[0], 2)} | {tables.fmt(values.min(), 2)} / "
                      f"{tables.fmt(values.median(), 2)} / {tables.fmt(values.max(), 2)} | {text or '--'} | {hits} |")
+    per_draw = []
+    for test_seed, group in cells.groupby("test_seed"):
+        texts = [(r.value, paper.get((r.policy, r.quantity, r.stat))) for r in group.itertuples()]
+        texts = [(v, t) for v, t in texts if t]
+        per_draw.append(f"test seed {test_seed}: {sum(at_paper_precision(v, t) for v, t in texts)} of {len(texts)}")
+    lines.append("")
+    lines.append("Cells at or below the paper's, per draw (paper_gap.py's count): " + "; ".join(per_draw))
     return "\n".join(lines)
 
 
@@ -151,7 +160,9 @@ def main(argv: list[str] | None = None) -> int:
     cells = pd.DataFrame(rows)
     (args.out_dir / spec.name).mkdir(parents=True, exist_ok=True)
     cells.to_csv(args.out_dir / spec.name / "cells.csv", index=False)
-    print(markdown(spec, cells, args.results_dir))
+    table = markdown(spec, cells, args.results_dir)
+    (args.out_dir / spec.name / "cells.md").write_text(table + "\n")
+    print(table)
     return 0
 
 
