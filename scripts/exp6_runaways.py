@@ -1,0 +1,93 @@
+"""Why an exp6 row's far misses fly away: its test episodes that end beyond --far metres, replayed
+beside as many that land near, with the beams' readings at every navigation step
+(docs/findings.md, exp6-authors).
+
+    python scripts/exp6_runaways.py exp6-authors/gru20 [--far 100] [--near 40]
+
+Prints, for both groups: how many beams read no return at the first step, when all five first
+read none and whether any return comes back after, the mean thrust (N per axis) over the first
+steps, and where the far ones start. A beam without a return reads the sensor's maximum range.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from gnc_meta import experiments
+from gnc_meta.common import layout
+from gnc_meta.controllers import load_controller
+from gnc_meta.evaluation import checked_action
+from gnc_meta.guidance.catalog import parse_policy
+from gnc_meta.sim.lander import LanderSim
+
+EPISODES = 10_000  # the committed test: its draws depend on the batch size
+
+
+def replay(name: str, row: str, ids: list[int], seed: int = 0) -> tuple[pd.DataFrame, int]:
+    """One row per (episode, step): t, r, how many beams read no return, the thrust applied;
+    and the beam count."""
+    spec = experiments.get_variant(name)
+    pid = parse_policy(row)
+    controller = load_controller(spec, pid, Path("results"), 0)
+    sim = LanderSim(spec.sim, EPISODES, torch.Generator().manual_seed(seed))
+    keep = torch.zeros(EPISODES, dtype=torch.bool)
+    keep[ids] = True
+    sim.remove(~keep)
+    sensor = spec.sim.observation
+    beams = sensor.beams.beams
+    state, frames = controller.initial_state(len(ids)), []
+    with torch.no_grad():
+        while len(sim):
+            obs = sim.observe()
+            action, state = controller.act(obs, state)
+            frame = pd.DataFrame({"episode": sim.rows.episode.numpy().copy(), "t_s": sim.rows.state.t.numpy().copy()})
+            for i, axis in enumerate("xyz"):
+                frame[f"r_{axis}"] = sim.rows.state.r[:, i].numpy().copy()
+            ranges = obs.vector[:, :beams].numpy()
+            frame["no_return"] = (ranges >= sensor.max_range_m).sum(axis=1)
+            out = sim.step(checked_action(controller, action))
+            for i, axis in enumerate("xyz"):
+                frame[f"thrust_{axis}"] = out.thrust[:, i].numpy()
+            frames.append(frame)
+            sim.remove(out.done)
+            state = controller.keep(state, ~out.done)
+    return pd.concat(frames, ignore_index=True).sort_values(["episode", "t_s"], kind="stable"), beams
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("row", help="EXPERIMENT/POLICY, e.g. exp6-authors/gru20 (training seed 0)")
+    parser.add_argument("--far", type=float, default=100.0, help="a far miss is beyond this [m]")
+    parser.add_argument("--near", type=int, default=40, help="how many near landings to replay beside them")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    name, _, row = args.row.partition("/")
+    episodes = pd.read_csv(layout.seed_dir(Path("results"), name, row, 0) / layout.EPISODES_FILE)
+    far = sorted(episodes.loc[episodes.r_f_norm_m >= args.far, "episode"])
+    near = sorted(episodes.loc[episodes.r_f_norm_m < args.far, "episode"])[:args.near]
+    steps, beams = replay(name, row, far + near)
+    steps["far"] = steps.episode.isin(far)
+    first = steps.groupby("episode").first()
+    print(f"{args.row}: {len(far)} episodes end beyond {args.far:g} m; {len(near)} near ones beside them")
+    print("beams without a return at the first step (columns), far / near (rows):")
+    print(pd.crosstab(first.far.map({True: "far", False: "near"}), first.no_return).to_string())
+    for label, group in (("far", steps[steps.far]), ("near", steps[~steps.far])):
+        blind = group[group.no_return == beams]
+        start = blind.groupby("episode").t_s.min()
+        after = [(g.t_s >= start[e]) & (g.no_return < beams) for e, g in group.groupby("episode") if e in start.index]
+        recovered = sum(bool(a.any()) for a in after)
+        early = group[group.t_s <= 36.0].groupby("t_s")[["thrust_x", "thrust_y", "thrust_z"]].mean().round(2)
+        print(f"{label}: {start.size} of {group.episode.nunique()} go blind (all {beams} beams), first at t = "
+              f"{np.median(start) if start.size else float('nan'):.0f} s (median); {recovered} of them see the "
+              f"asteroid again")
+        print(f"{label}: mean thrust (N) over the first 36 s:\n{early.to_string()}")
+    print("far starts (m):", first.loc[first.far, ["r_x", "r_y"]].describe().round(0).loc[["mean", "min", "max"]].to_string())
+
+
+if __name__ == "__main__":
+    main()
