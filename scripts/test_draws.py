@@ -19,6 +19,7 @@ then paper_gap.py's count for each draw.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import shutil
 import sys
@@ -61,6 +62,19 @@ def at_paper_precision(ours: float, paper_text: str) -> bool:
     return round(ours, max(digits, 1)) <= float(paper_text)
 
 
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def kept_for(keep: Path, policy_sha: str) -> bool:
+    """Whether `keep` holds a draw made with the policy of this sha256 (a retrained row's old
+    draws are redone)."""
+    if not (keep / layout.SUMMARY_FILE).exists() or not (keep / "manifest.json").exists():
+        return False
+    manifest = json.loads((keep / "manifest.json").read_text())
+    return manifest.get("policy_file", {}).get("sha256") == policy_sha
+
+
 def draw(spec, policies, test_seeds, results_dir: Path, out_dir: Path, episodes: int) -> list[dict]:
     """Evaluate each policy on each test seed; the kept files go to out_dir; return the cells."""
     unit_scale = tables.VELOCITY_SCALE[spec.velocity_unit]
@@ -72,9 +86,10 @@ def draw(spec, policies, test_seeds, results_dir: Path, out_dir: Path, episodes:
         committed = tables.load_summary(layout.seed_dir(results_dir, spec.name, pid.name, 0))
         summaries = {0: committed}
         controller = load_controller(spec, pid, results_dir, 0)
+        policy_sha = sha256(layout.seed_dir(results_dir, spec.name, pid.name, 0) / layout.POLICY_FILE)
         for test_seed in test_seeds:
             keep = out_dir / spec.name / f"test-seed{test_seed}" / pid.name
-            if (keep / layout.SUMMARY_FILE).exists():  # resumable: a draw done is not redone
+            if kept_for(keep, policy_sha):  # resumable: a draw done with this very policy is not redone
                 summaries[test_seed] = json.loads((keep / layout.SUMMARY_FILE).read_text())
                 continue
             with tempfile.TemporaryDirectory() as scratch:
