@@ -12,14 +12,14 @@ manifest.json are kept under results/ablations/test-draws/<experiment>/test-seed
 results/ablations/test-draws/<experiment>/cells.csv, and a Markdown table to cells.md beside it
 and to the terminal: per cell,
 the committed value, the min / median / max over all the draws, the paper's value and how many
-draws are at or below it (at the paper's printed precision, as ../shared/tools/paper_gap.py),
+draws are at or below it (tables.at_or_below_paper: at the paper's printed precision, as
+../shared/tools/paper_gap.py),
 then paper_gap.py's count for each draw.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import shutil
 import sys
@@ -30,7 +30,7 @@ import pandas as pd
 import torch
 
 from gnc_meta import experiments
-from gnc_meta.common import layout
+from gnc_meta.common import io, layout
 from gnc_meta.common.errors import UserError
 from gnc_meta.controllers import load_controller
 from gnc_meta.guidance.catalog import parse_policy
@@ -57,15 +57,6 @@ def parse_range(text: str) -> list[int]:
     return seeds
 
 
-def at_paper_precision(ours: float, paper_text: str) -> bool:
-    digits = len(paper_text.split(".")[1]) if "." in paper_text else 0
-    return round(ours, max(digits, 1)) <= float(paper_text)
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def kept_for(keep: Path, policy_sha: str) -> bool:
     """Whether `keep` holds a draw made with the policy of this sha256 (a retrained row's old
     draws are redone)."""
@@ -83,17 +74,16 @@ def draw(spec, policies, test_seeds, results_dir: Path, out_dir: Path, episodes:
         pid = parse_policy(name)
         if not pid.learned:
             raise UserError(f"{name} is not a trained policy; test_draws flies mlp or gru<T> rows")
-        committed = tables.load_summary(layout.seed_dir(results_dir, spec.name, pid.name, 0))
-        summaries = {0: committed}
+        source = layout.seed_dir(results_dir, spec.name, pid.name, 0)
+        summaries = {0: tables.load_summary(source)}
         controller = load_controller(spec, pid, results_dir, 0)
-        policy_sha = sha256(layout.seed_dir(results_dir, spec.name, pid.name, 0) / layout.POLICY_FILE)
+        policy_sha = io.sha256((source / layout.POLICY_FILE).read_bytes())
         for test_seed in test_seeds:
             keep = out_dir / spec.name / f"test-seed{test_seed}" / pid.name
             if kept_for(keep, policy_sha):  # resumable: a draw done with this very policy is not redone
                 summaries[test_seed] = json.loads((keep / layout.SUMMARY_FILE).read_text())
                 continue
             with tempfile.TemporaryDirectory() as scratch:
-                source = layout.seed_dir(results_dir, spec.name, pid.name, 0)
                 src = layout.seed_dir(Path(scratch), spec.name, pid.name, 0)
                 src.mkdir(parents=True)
                 for file in (layout.POLICY_FILE, layout.TRAIN_MANIFEST_FILE):  # the manifest records the policy's sha256
@@ -115,39 +105,27 @@ def draw(spec, policies, test_seeds, results_dir: Path, out_dir: Path, episodes:
     return rows
 
 
-def paper_texts(spec, results_dir: Path) -> dict:
-    """(policy, quantity, stat) -> the paper's value as printed in the committed table.csv (a
-    string: its precision decides the comparison)."""
-    table_csv = results_dir / spec.name / "table.csv"
-    if not table_csv.exists():
-        return {}
-    frame = pd.read_csv(table_csv, dtype=str)
-    if "test" in frame:
-        frame = frame[frame["test"] == "deterministic"]
-    out = {}
-    for r in frame.itertuples(index=False):
-        for stat in ("mean", "max"):
-            text = getattr(r, f"paper_{stat}")
-            if isinstance(text, str) and text not in ("", "nan"):
-                out[(r.policy, r.quantity, stat)] = text
-    return out
+def paper_value(spec, policy: str, quantity: str, stat: str) -> float | None:
+    """The paper's value of a cell, in the table's units (None where it prints none)."""
+    if spec.paper is None:
+        return None
+    ref = (spec.paper.position_m if quantity == "position" else spec.paper.velocity).get(policy)
+    return getattr(ref, stat) if ref else None
 
 
-def markdown(spec, cells: pd.DataFrame, results_dir: Path) -> str:
-    paper = paper_texts(spec, results_dir)
+def markdown(spec, cells: pd.DataFrame) -> str:
+    cells = cells.assign(paper=[paper_value(spec, r.policy, r.quantity, r.stat) for r in cells.itertuples()])
+    cells["hit"] = [p is not None and tables.at_or_below_paper(v, p) for v, p in zip(cells.value, cells.paper)]
     lines = [f"| {spec.name} cell | committed (test seed 0) | min / median / max over {cells.test_seed.nunique()} draws "
              f"| paper | draws at or below the paper |", "|---|---|---|---|---|"]
     for (policy, quantity, stat), group in cells.groupby(["policy", "quantity", "stat"], sort=False):
-        values = group.set_index("test_seed")["value"]
-        text = paper.get((policy, quantity, stat))
-        hits = f"{sum(at_paper_precision(v, text) for v in values)} of {len(values)}" if text else "--"
+        values, paper = group.set_index("test_seed")["value"], group.paper.iloc[0]
+        hits = f"{group.hit.sum()} of {len(group)}" if paper is not None else "--"
         lines.append(f"| {policy} {quantity} {stat} | {tables.fmt(values[0], 2)} | {tables.fmt(values.min(), 2)} / "
-                     f"{tables.fmt(values.median(), 2)} / {tables.fmt(values.max(), 2)} | {text or '--'} | {hits} |")
-    per_draw = []
-    for test_seed, group in cells.groupby("test_seed"):
-        texts = [(r.value, paper.get((r.policy, r.quantity, r.stat))) for r in group.itertuples()]
-        texts = [(v, t) for v, t in texts if t]
-        per_draw.append(f"test seed {test_seed}: {sum(at_paper_precision(v, t) for v, t in texts)} of {len(texts)}")
+                     f"{tables.fmt(values.median(), 2)} / {tables.fmt(values.max(), 2)} | "
+                     f"{'--' if paper is None else f'{paper:g}'} | {hits} |")
+    compared = cells[cells.paper.notna()]
+    per_draw = [f"test seed {seed}: {group.hit.sum()} of {len(group)}" for seed, group in compared.groupby("test_seed")]
     lines.append("")
     lines.append("Cells at or below the paper's, per draw (paper_gap.py's count): " + "; ".join(per_draw))
     return "\n".join(lines)
@@ -175,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     cells = pd.DataFrame(rows)
     (args.out_dir / spec.name).mkdir(parents=True, exist_ok=True)
     cells.to_csv(args.out_dir / spec.name / "cells.csv", index=False)
-    table = markdown(spec, cells, args.results_dir)
+    table = markdown(spec, cells)
     (args.out_dir / spec.name / "cells.md").write_text(table + "\n")
     print(table)
     return 0
