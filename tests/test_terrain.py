@@ -211,10 +211,27 @@ def test_a_moved_seam_mirrors_the_map_there_and_keeps_the_target_site(default):
     assert surface.target_m[2] > moved.elevation_at(*surface.target_m[:2]) and moved.covers(surface.cover_m)
     full = resolve(surface.path)
     full.write_bytes(b"not a map")
-    assert tr.seam_map.__wrapped__(5250.0) == (surface.path, surface.sha256) and file_sha256(full) == surface.sha256
+    assert tr.generated_map.__wrapped__(5250.0) == (surface.path, surface.sha256) and file_sha256(full) == surface.sha256
     for bad in ("3000", "9000", "nan"):
         with pytest.raises(BadVariant, match="from 4,000 to 8,000 m"):
             experiments.get_variant(f"exp3@dtm_seam_x_m={bad}")
+
+
+def test_another_map_seed_draws_other_relief_about_the_same_target_site(default):
+    """exp3@dtm_seed=1: other hills and texture, the same valley-and-hill recipe, the same ground
+    under the target and hill top; one generated map a variant; whole seeds only."""
+    spec = experiments.get_variant("exp3@dtm_seed=1")
+    surface = spec.sim.observation.surface
+    other = read_terrain(surface.path, surface.sha256)
+    assert surface.path != tr.DEFAULT_PATH and other.extent_m == default.extent_m
+    assert np.median(np.abs(other.elevation_m - default.elevation_m)) > 10.0  # another relief
+    assert other.elevation_at(4000.0, 4000.0) == pytest.approx(323.3, abs=1e-4)
+    assert other.elevation_at(*tr.DEFAULT.hill_top_xy_m) == pytest.approx(350.0)
+    assert surface.target_m[2] > other.elevation_at(*surface.target_m[:2]) and other.covers(surface.cover_m)
+    with pytest.raises(BadVariant, match="set one of dtm_seam_x_m, dtm_seed"):
+        experiments.get_variant("exp3@dtm_seed=1,dtm_seam_x_m=5250")
+    with pytest.raises(BadVariant, match="whole number"):
+        experiments.get_variant("exp3@dtm_seed=1.5")
 
 
 # ----- bad terrain files where an experiment reads them --------------------------

@@ -43,8 +43,9 @@ EXP3_SIM = LanderSpec(
     glideslope_constraint=GlideslopeConstraint(),
 )
 
-# Beyond the paper: where the map's doubling seam lies (experiments/variants.py), to test its effect.
-TERRAIN_OPTIONS = ("dtm_seam_x_m",)
+# Beyond the paper: where the map's doubling seam lies and which random relief the generated map
+# has (experiments/variants.py), to test their effects.
+TERRAIN_OPTIONS = ("dtm_seam_x_m", "dtm_seed")
 
 EXP3 = ExperimentSpec(
     name="exp3",

@@ -140,11 +140,25 @@ def _with_gravity_scale(sim: LanderSpec, scale: float) -> LanderSpec:
                                                high=tuple(scale * m for m in paper.high)))
 
 
-def _with_dtm_seam(sim: LanderSpec, seam_x_m: float) -> LanderSpec:
-    from gnc_meta.sim.default_terrain import seam_map
+def _with_generated_map(sim: LanderSpec, name: str, **params) -> LanderSpec:
+    """The default map generated again with one of its parameters changed (DefaultTerrain)."""
+    from gnc_meta.sim.default_terrain import DEFAULT_PATH, generated_map
 
-    path, sha256 = seam_map(seam_x_m)
-    return _with_sensor(sim, surface=replace(sim.observation.surface, path=path, sha256=sha256))
+    surface = sim.observation.surface
+    if surface.path != DEFAULT_PATH:  # one generated map a variant: its name says which
+        raise BadVariant(f"{name} changes the default exp3 map, which this variant has already replaced "
+                         f"({surface.path}); set one of dtm_seam_x_m, dtm_seed")
+    try:
+        path, sha256 = generated_map(**params)
+    except ValueError as error:  # a relief on which no hill gives the target's ground height
+        raise BadVariant(f"{name}: {error}; try another seed") from None
+    return _with_sensor(sim, surface=replace(surface, path=path, sha256=sha256))
+
+
+def _with_dtm_seed(sim: LanderSpec, seed: float) -> LanderSpec:
+    if not float(seed).is_integer():
+        raise BadVariant(f"dtm_seed must be a whole number, got {seed:g}")
+    return _with_generated_map(sim, "dtm_seed", seed=int(seed))
 
 
 _DIVISOR = "a finite divisor of the failed thrust, at least 1"  # a failed engine keeps 1 / factor of its thrust
@@ -170,11 +184,15 @@ SIM_OPTIONS: dict[str, SimOption] = {
     "srp": SimOption(lambda sim, v: _with_asteroid(sim, srp_mps2=_symmetric(v)), 0.0, True, math.inf,
                      "a finite number >= 0", "Half-width of the per-axis solar radiation pressure acceleration in "
                      "m/s^2 (paper: 1e-6; 0: none)."),
-    "dtm_seam_x_m": SimOption(_with_dtm_seam, 4000.0, True, 8000.0, "a DTM-frame x from 4,000 to 8,000 m",
+    "dtm_seam_x_m": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_seam_x_m", seam_x_m=v), 4000.0, True, 8000.0, "a DTM-frame x from 4,000 to 8,000 m",
                               "Where the default exp3 map's doubling reflects it, as a DTM-frame x in m (default "
                               "4,000: the target's north-south line; 5,250: the authors' 10,500-post width, the "
                               "seam 1,250 m east of the target). West of x = 4,000 the map keeps its relief, rescaled "
                               "to 0 to 380 m. Moved, it trains worse (docs/findings.md)."),
+    "dtm_seed": SimOption(_with_dtm_seed, 0.0, True, 2.0 ** 32 - 1, "a whole number from 0 to 2^32 - 1",
+                          "Seed of the default exp3 map's random hills and texture (default 20190603): another map "
+                          "of the same kind, the same valley, hill top and 323.3 m under the target, to tell what "
+                          "belongs to our generated map from what belongs to the training (docs/findings.md)."),
     # The asteroid's initial conditions, shaping, gravity and LIDAR, one option per item of the
     # authors' exp6 (REFERENCE, the exp6-authors experiment), so that each can be ablated.
     "speed": SimOption(lambda sim, v: _with_initial(sim, speed_mps=tuple(v)), 0.0, False, math.inf,

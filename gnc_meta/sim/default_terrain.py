@@ -4,7 +4,7 @@ elevations 0 to 380 m, the ground under the target at (4000, 4000) m at 323.3 m 
 map, REFERENCE) on the flank of a 350 m hill whose top is 200 m north, 8 km x 8 km after the
 paper's reflect-and-join doubling (DEFAULT below). It is committed at data/dtm/exp3-default.npz;
 `gnc-meta dtm default` writes it again. Here, below the experiments, so that an experiment's
-variant can generate a map (`seam_map`); importing real maps is gnc_meta.world.dtm.
+variant can generate a map (`generated_map`); importing real maps is gnc_meta.world.dtm.
 """
 
 from __future__ import annotations
@@ -117,14 +117,18 @@ GENERATED_DIR = "data/dtm/generated"  # git-ignored: maps the code writes again 
 
 
 @functools.lru_cache(maxsize=None)
-def seam_map(seam_x_m: float) -> tuple[str, str]:
-    """The default map with its doubling seam at DTM x = `seam_x_m` (DefaultTerrain.seam_x_m):
-    (path, sha256) of its file under GENERATED_DIR, generated here (once a process) and written
-    when the file is absent or differs, so that the file always matches this code."""
-    params = dataclasses.replace(DEFAULT, seam_x_m=float(seam_x_m))
+def generated_map(seam_x_m: float = DEFAULT.seam_x_m, seed: int = DEFAULT.seed) -> tuple[str, str]:
+    """The default map with its doubling seam at DTM x = `seam_x_m` (DefaultTerrain.seam_x_m) and
+    its random relief drawn from `seed` (DefaultTerrain.seed): (path, sha256) of its file under
+    GENERATED_DIR, generated here (once a process) and written when the file is absent or differs,
+    so that the file always matches this code. A ValueError when no hill gives the target's
+    ground height on that seed's relief."""
+    params = dataclasses.replace(DEFAULT, seam_x_m=float(seam_x_m), seed=int(seed))
     terrain, raw = generate_default(params)
     data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
-    sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-seam-{seam_x_m:g}.npz"
+    parts = ([f"seam-{seam_x_m:g}"] if params.seam_x_m != DEFAULT.seam_x_m else []) + (
+        [f"seed-{seed}"] if params.seed != DEFAULT.seed else [])
+    sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-{'-'.join(parts) or 'default'}.npz"
     full = resolve(path)
     if not full.is_file() or file_sha256(full) != sha:
         full.parent.mkdir(parents=True, exist_ok=True)

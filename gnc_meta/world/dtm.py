@@ -23,7 +23,7 @@ import numpy as np
 
 from gnc_meta.common import io
 from gnc_meta.sim.default_terrain import (  # noqa: F401  (the default map lives below the experiments)
-    DEFAULT, DEFAULT_PATH, GENERATED_DIR, DefaultTerrain, generate_default, reflect_join, seam_map, target_hill,
+    DEFAULT, DEFAULT_PATH, GENERATED_DIR, DefaultTerrain, generate_default, reflect_join, generated_map, target_hill,
     write_default)
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, terrain_bytes
 
