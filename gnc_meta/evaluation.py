@@ -239,12 +239,14 @@ def save(result: Evaluation, out_dir: Path, config: dict, locked: bool = False) 
 
 
 def trajectories(spec: LanderSpec, controller: Controller, episodes: int | list[int], seed: int,
-                 of: int | None = None) -> pd.DataFrame:
+                 of: int | None = None, observations: bool = False) -> pd.DataFrame:
     """States of some test episodes at every navigation step (for plots): one row per
-    (episode, step) with t, r, v, thrust and mass. The episodes are those that
-    `run_episodes(spec, controller, of, seed)` runs (the draws of a batch depend on its size),
-    and `episodes` picks them: a count (the first ones) or a list of indices; `of` defaults
-    to just enough. Only the picked episodes are simulated."""
+    (episode, step) with t, r, v, mass and the thrust of the step that led there (NaN at the
+    start). The episodes are those that `run_episodes(spec, controller, of, seed)` runs (the
+    draws of a batch depend on its size), and `episodes` picks them: a count (the first ones) or
+    a list of indices; `of` defaults to just enough. Only the picked episodes are simulated.
+    `observations`: also the observation the policy was given at that state, obs_0 ... (NaN at
+    an episode's end, where none is made: observing again would draw the sensor's noise again)."""
     ids = list(range(episodes)) if isinstance(episodes, int) else sorted(set(episodes))
     total = of or max(ids) + 1
     if not ids or ids[0] < 0 or ids[-1] >= total:
@@ -269,10 +271,17 @@ def trajectories(spec: LanderSpec, controller: Controller, episodes: int | list[
 
     with torch.no_grad():
         record(torch.full((len(ids), 3), float("nan"), dtype=torch.float64))
+        alive = np.ones(len(ids), dtype=bool)  # the last frame's rows still in the simulator, in its order
         while len(sim):
-            action, state = controller.act(sim.observe(), state)
+            obs = sim.observe()
+            if observations:  # the observation belongs to the state recorded last
+                values = np.full((alive.size, obs.vector.shape[1]), np.nan)
+                values[alive] = obs.vector.numpy()
+                frames[-1] = frames[-1].join(pd.DataFrame(values, columns=[f"obs_{j}" for j in range(values.shape[1])]))
+            action, state = controller.act(obs, state)
             out = sim.step(checked_action(controller, action))
             record(out.thrust)
+            alive = ~out.done.numpy()
             sim.remove(out.done)
             state = controller.keep(state, ~out.done)
     return pd.concat(frames, ignore_index=True).sort_values(["episode", "t_s"], kind="stable")

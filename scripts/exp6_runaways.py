@@ -21,42 +21,25 @@ import torch
 from gnc_meta import experiments
 from gnc_meta.common import layout
 from gnc_meta.controllers import load_controller
-from gnc_meta.evaluation import checked_action
+from gnc_meta.evaluation import trajectories
 from gnc_meta.guidance.catalog import parse_policy
-from gnc_meta.sim.lander import LanderSim
 
 EPISODES = 10_000  # the committed test: its draws depend on the batch size
 
 
 def replay(name: str, row: str, ids: list[int], seed: int = 0) -> tuple[pd.DataFrame, int]:
-    """One row per (episode, step): t, r, how many beams read no return, the thrust applied;
-    and the beam count."""
+    """One row per (episode, navigation step): t, r, how many beams read no return, and the thrust
+    of the step that follows; and the beam count."""
     spec = experiments.get_variant(name)
-    pid = parse_policy(row)
-    controller = load_controller(spec, pid, Path("results"), 0)
-    sim = LanderSim(spec.sim, EPISODES, torch.Generator().manual_seed(seed))
-    keep = torch.zeros(EPISODES, dtype=torch.bool)
-    keep[ids] = True
-    sim.remove(~keep)
+    controller = load_controller(spec, parse_policy(row), Path("results"), 0)
+    steps = trajectories(spec.sim, controller, ids, seed, of=EPISODES, observations=True)
+    thrust = ["thrust_x", "thrust_y", "thrust_z"]
+    steps[thrust] = steps.groupby("episode")[thrust].shift(-1)  # the step taken from this state
+    steps = steps[steps.obs_0.notna()].copy()  # an episode's last state: no observation, no step
     sensor = spec.sim.observation
     beams = sensor.beams.beams
-    state, frames = controller.initial_state(len(ids)), []
-    with torch.no_grad():
-        while len(sim):
-            obs = sim.observe()
-            action, state = controller.act(obs, state)
-            frame = pd.DataFrame({"episode": sim.rows.episode.numpy().copy(), "t_s": sim.rows.state.t.numpy().copy()})
-            for i, axis in enumerate("xyz"):
-                frame[f"r_{axis}"] = sim.rows.state.r[:, i].numpy().copy()
-            ranges = obs.vector[:, :beams].numpy()
-            frame["no_return"] = (ranges >= sensor.max_range_m).sum(axis=1)
-            out = sim.step(checked_action(controller, action))
-            for i, axis in enumerate("xyz"):
-                frame[f"thrust_{axis}"] = out.thrust[:, i].numpy()
-            frames.append(frame)
-            sim.remove(out.done)
-            state = controller.keep(state, ~out.done)
-    return pd.concat(frames, ignore_index=True).sort_values(["episode", "t_s"], kind="stable"), beams
+    steps["no_return"] = (steps[[f"obs_{j}" for j in range(beams)]] >= sensor.max_range_m).sum(axis=1)
+    return steps, beams
 
 
 def main() -> None:

@@ -5,6 +5,7 @@ end in the same terminal state."""
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -83,3 +84,41 @@ def test_trajectories_are_the_test_episodes_they_name():
         np.testing.assert_allclose([last.r_x, last.r_y, last.r_z], df.loc[i, ["r_f_x", "r_f_y", "r_f_z"]], rtol=1e-12)
     with pytest.raises(ValueError):
         trajectories(exp.sim, DrdvController(exp.drdv), [64], seed=5, of=64)
+
+
+class Recording(Controller):
+    """Another controller, keeping every observation it is given."""
+
+    def __init__(self, inner: Controller):
+        self.inner, self.name, self.seen = inner, inner.name, []
+
+    def initial_state(self, n):
+        return self.inner.initial_state(n)
+
+    def keep(self, state, mask):
+        return self.inner.keep(state, mask)
+
+    def act(self, obs, state):
+        self.seen.append(obs.vector.clone())
+        return self.inner.act(obs, state)
+
+
+def test_trajectories_record_the_observations_the_policy_acted_on():
+    """observations=True adds, at every state but an episode's last, the observation the
+    controller was given there, and changes nothing else (no second draw of sensor noise)."""
+    from gnc_meta.evaluation import trajectories
+
+    exp = next(e for e in experiments.REGISTRY.values() if e.drdv is not None and e.sim.asteroid is None)
+    plain = trajectories(exp.sim, DrdvController(exp.drdv), [2, 7], seed=5, of=16)
+    recording = Recording(DrdvController(exp.drdv))
+    traj = trajectories(exp.sim, recording, [2, 7], seed=5, of=16, observations=True)
+    columns = [c for c in traj if c.startswith("obs_")]
+    pd.testing.assert_frame_equal(traj.drop(columns=columns), plain)
+    last = traj.groupby("episode").tail(1).index
+    assert traj.loc[last, columns].isna().all().all() and not traj.drop(index=last)[columns].isna().any().any()
+    # At call k the controller saw the episodes still flying, in episode order.
+    observed = {e: group[columns].to_numpy()[:-1] for e, group in traj.groupby("episode")}
+    for k, seen in enumerate(recording.seen):
+        flying = [e for e in sorted(observed) if len(observed[e]) > k]
+        np.testing.assert_array_equal(seen.numpy(), np.stack([observed[e][k] for e in flying]))
+    assert len(recording.seen) == max(len(o) for o in observed.values())
