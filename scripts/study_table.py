@@ -1,9 +1,11 @@
 """One Markdown table for a study: every trained row under a results folder, side by side.
 
     python scripts/study_table.py results/ablations/exp6-items [--baseline exp6]
+    python scripts/study_table.py results/ablations/exp3-seam results/ablations/exp3-map --baseline exp3
 
 A study is a folder of rows trained at one budget (e.g. exp6 and exp6@KEY=VALUE, one item of the
-authors' exp6 at a time), laid out as results/ (EXPERIMENT/POLICY/). Each row: the test miss and
+authors' exp6 at a time), laid out as results/ (EXPERIMENT/POLICY/); several folders make one table
+(a study that reuses another's rows). Each row: the test miss and
 touchdown speed (mean / sigma / max) with the mean action and, where evaluated, with the trained
 exploration noise (test-noise/), the share landed, the training batches' mean miss over the last
 100 updates, and the critic's explained variance over the second half of training. With
@@ -59,27 +61,31 @@ def markdown(frame: pd.DataFrame) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("study", type=Path)
+    parser.add_argument("study", type=Path, nargs="+", help="one or more study folders")
     parser.add_argument("--baseline", help="experiment whose rows the others are compared with")
     args = parser.parse_args()
-    if not args.study.is_dir():
-        fail(f"{args.study} is not a folder; give a study's results folder")
-    try:
-        specs = [experiments.get_variant(p.name) for p in sorted(args.study.iterdir()) if p.is_dir()]
-    except UserError as error:  # e.g. a folder laid out POLICY/ rather than EXPERIMENT/POLICY/
-        fail(f"{args.study} is not laid out as EXPERIMENT/POLICY/: {error}")
+    folders = []  # (study folder, its experiments)
+    for study in args.study:
+        if not study.is_dir():
+            fail(f"{study} is not a folder; give a study's results folder")
+        try:
+            folders.append((study, [experiments.get_variant(p.name) for p in sorted(study.iterdir()) if p.is_dir()]))
+        except UserError as error:  # e.g. a folder laid out POLICY/ rather than EXPERIMENT/POLICY/
+            fail(f"{study} is not laid out as EXPERIMENT/POLICY/: {error}")
+    specs = [spec for _, found in folders for spec in found]
     # one speed unit for the study: the paper's for the first experiment that has a paper table
     unit = next((s.paper.velocity_unit for s in specs if s.paper), "m/s")
     scale = tables.VELOCITY_SCALE[unit]
     rows, means = [], {}
-    for spec in specs:
-        exp_dir = args.study / spec.name
-        for row_dir in sorted(p for p in exp_dir.iterdir() if (p / layout.CURVE_FILE).exists()):
-            cells, mean = row_cells(row_dir, scale, unit)
-            means[(spec.name, row_dir.name)] = mean
-            rows.append({"experiment": spec.name, "policy": row_dir.name, **cells})
+    for study, found in folders:
+        for spec in found:
+            exp_dir = study / spec.name
+            for row_dir in sorted(p for p in exp_dir.iterdir() if (p / layout.CURVE_FILE).exists()):
+                cells, mean = row_cells(row_dir, scale, unit)
+                means[(spec.name, row_dir.name)] = mean
+                rows.append({"experiment": spec.name, "policy": row_dir.name, **cells})
     if not rows:
-        fail(f"no trained rows under {args.study}; train some first")
+        fail(f"no trained rows under {', '.join(map(str, args.study))}; train some first")
     frame = pd.DataFrame(rows)
     if args.baseline:
         def change(r):
