@@ -183,6 +183,10 @@ def test_altimeter_accuracy_table(tmp_path):
     assert_ok(invoke("altimeter-accuracy", "--rays", 100, "--max-offset-m", 500, "--results-dir", tmp_path))
     near = pd.read_csv(tmp_path / "altimeter-accuracy@max_offset_m=500" / "table.csv")
     assert (near["max_m"] <= table["max_m"].max() + 1e-9).all()  # steeper beams: smaller errors
+    # a variant with its own map: its own folder, its own terrain in the manifest
+    assert_ok(invoke("altimeter-accuracy", "--experiment", "exp3@dtm_seed=1", "--rays", 100, "--results-dir", tmp_path))
+    manifest = json.loads((tmp_path / "altimeter-accuracy@dtm_seed=1" / "manifest.json").read_text())
+    assert manifest["experiment"] == "exp3@dtm_seed=1" and manifest["terrain"]["path"].endswith("exp3-seed-1.npz")
 
 
 # ----- bad terrain -----------------------------------------------------------------

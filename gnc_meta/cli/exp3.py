@@ -89,7 +89,8 @@ def dtm_default(
 @commands.command("altimeter-accuracy")
 @user_errors
 def altimeter_accuracy(
-    experiment: str = typer.Option("exp3", "--experiment", help="Experiment whose terrain to use."),
+    experiment: str = typer.Option("exp3", "--experiment", help="Experiment whose terrain to use (a variant too: "
+                                   "exp3@dtm_seed=1; its results go to altimeter-accuracy@dtm_seed=1/)."),
     rays: int = typer.Option(10_000, "--rays", help="Random beams per elevation (the paper: 10,000)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the random beams."),
     max_offset: Optional[float] = typer.Option(None, "--max-offset-m", help="Draw each lander within this horizontal "
@@ -110,7 +111,7 @@ def altimeter_accuracy(
     check_seed(seed)
     if max_offset is not None and not 0 < max_offset < float("inf"):
         raise UserError(f"--max-offset-m must be a positive number of metres, got {max_offset:g}")
-    spec = experiments.get(experiment)
+    spec = experiments.get_variant(experiment)
     terrain = getattr(spec.sim.observation, "surface", None)
     if not isinstance(terrain, HeightField):
         raise UserError(f"{experiment} has no terrain map; use an experiment 3 variant (exp3, exp3-pointing, ...)")
@@ -119,7 +120,7 @@ def altimeter_accuracy(
     wall = time.perf_counter() - start
     out = acc.save(frame, results_dir, {"experiment": experiment, "rays": rays, "seed": seed,
                                         "max_offset_m": max_offset, "terrain": to_jsonable(terrain)},
-                   wall, acc.out_name(max_offset))
+                   wall, acc.out_name(max_offset, spec.name.partition("@")[2]))
     where = "anywhere on the map" if max_offset is None else f"within {max_offset:g} m of their ground points"
     table = RichTable(title=f"{acc.CAPTION}\n[dim]ours ({rays:,} beams per elevation, landers {where}) | paper[/]")
     for column in ("elevation", "mean", "std", "max", "miss %", "wrong %"):

@@ -37,9 +37,11 @@ BYTES_PER_RAY = 1_000  # peak memory per beam, measured: about 0.6 kB (20,000 ag
 CAPTION = "Experiment3: Altimeter Error as function of lander elevation (m)"
 
 
-def out_name(max_offset_m: float | None) -> str:
-    """The results folder: altimeter-accuracy, or altimeter-accuracy@max_offset_m=D."""
-    return OUT_DIR if max_offset_m is None else f"{OUT_DIR}@max_offset_m={max_offset_m:g}"
+def out_name(max_offset_m: float | None, variant_options: str = "") -> str:
+    """The results folder: altimeter-accuracy, with the options of an experiment variant (its
+    map may differ: dtm_seed=1) and the offset after an @: altimeter-accuracy@dtm_seed=1,max_offset_m=D."""
+    options = [o for o in (variant_options, None if max_offset_m is None else f"max_offset_m={max_offset_m:g}") if o]
+    return OUT_DIR + ("@" + ",".join(options) if options else "")
 
 
 def accuracy(terrain: HeightField, rays: int = 10_000, seed: int = 0,
