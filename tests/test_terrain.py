@@ -12,6 +12,7 @@ import pytest
 from cli_helpers import assert_ok, assert_user_error, invoke
 
 from gnc_meta import experiments
+from gnc_meta.sim import default_terrain
 from gnc_meta.experiments import exp3
 from gnc_meta.sim.surfaces import HeightField
 from gnc_meta.experiments.variants import BadVariant
@@ -211,7 +212,8 @@ def test_a_moved_seam_mirrors_the_map_there_and_keeps_the_target_site(default):
     assert surface.target_m[2] > moved.elevation_at(*surface.target_m[:2]) and moved.covers(surface.cover_m)
     full = resolve(surface.path)
     full.write_bytes(b"not a map")
-    assert tr.generated_map.__wrapped__(5250.0) == (surface.path, surface.sha256) and file_sha256(full) == surface.sha256
+    default_terrain._generated.cache_clear()  # generate it again, as a new process would
+    assert tr.generated_map(seam_x_m=5250.0) == (surface.path, surface.sha256) and file_sha256(full) == surface.sha256
     for bad in ("3000", "9000", "nan"):
         with pytest.raises(BadVariant, match="from 4,000 to 8,000 m"):
             experiments.get_variant(f"exp3@dtm_seam_x_m={bad}")
@@ -228,10 +230,25 @@ def test_another_map_seed_draws_other_relief_about_the_same_target_site(default)
     assert other.elevation_at(4000.0, 4000.0) == pytest.approx(323.3, abs=1e-4)
     assert other.elevation_at(*tr.DEFAULT.hill_top_xy_m) == pytest.approx(350.0)
     assert surface.target_m[2] > other.elevation_at(*surface.target_m[:2]) and other.covers(surface.cover_m)
-    with pytest.raises(BadVariant, match="set one of dtm_seam_x_m, dtm_seed"):
-        experiments.get_variant("exp3@dtm_seed=1,dtm_seam_x_m=5250")
     with pytest.raises(BadVariant, match="whole number"):
         experiments.get_variant("exp3@dtm_seed=1.5")
+
+
+def test_map_options_combine_in_any_order_and_a_tilt_ramps_the_relief(default):
+    """exp3@dtm_seed=1,dtm_tilt_y=30 is one map, whatever the order of its options; the tilt makes
+    the ground rise northwards (a plane fit's y slope) and keeps 323.3 m under the target."""
+    one = experiments.get_variant("exp3@dtm_seed=1,dtm_tilt_y=30").sim.observation.surface
+    other = experiments.get_variant("exp3@dtm_tilt_y=30,dtm_seed=1").sim.observation.surface
+    plain = experiments.get_variant("exp3@dtm_seed=1").sim.observation.surface
+    assert (one.path, one.sha256) == (other.path, other.sha256) and one.sha256 != plain.sha256
+
+    def y_slope(surface):  # m per m, over the descents' half map east of the target
+        z = read_terrain(surface.path, surface.sha256).elevation_m[400:1200:8, 800:1300:8].astype(float)
+        return np.polyfit(np.arange(z.shape[0]) * 40.0, z.mean(axis=1), 1)[0]
+
+    tilted = read_terrain(one.path, one.sha256)
+    assert y_slope(one) - y_slope(plain) > 0.01 and tilted.elevation_at(4000.0, 4000.0) == pytest.approx(323.3, abs=1e-4)
+    assert experiments.get_variant("exp3@dtm_tilt_y=0").sim.observation.surface.path == tr.DEFAULT_PATH
 
 
 # ----- bad terrain files where an experiment reads them --------------------------

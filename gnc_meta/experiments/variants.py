@@ -141,17 +141,21 @@ def _with_gravity_scale(sim: LanderSpec, scale: float) -> LanderSpec:
 
 
 def _with_generated_map(sim: LanderSpec, name: str, **params) -> LanderSpec:
-    """The default map generated again with one of its parameters changed (DefaultTerrain)."""
-    from gnc_meta.sim.default_terrain import DEFAULT_PATH, generated_map
+    """The default map generated again with one of its parameters changed (DefaultTerrain), on
+    top of the changes an earlier option of the variant made to it."""
+    from gnc_meta.sim.default_terrain import DEFAULT, DEFAULT_PATH, GENERATED_PARAMS, generated_map
 
     surface = sim.observation.surface
-    if surface.path != DEFAULT_PATH:  # one generated map a variant: its name says which
-        raise BadVariant(f"{name} changes the default exp3 map, which this variant has already replaced "
-                         f"({surface.path}); set one of dtm_seam_x_m, dtm_seed")
+    if surface.path != DEFAULT_PATH and surface.path not in GENERATED_PARAMS:
+        raise BadVariant(f"{name} changes the default exp3 map, which this variant has replaced ({surface.path})")
+    changes = {key: value for key, value in {**GENERATED_PARAMS.get(surface.path, {}), **params}.items()
+               if value != getattr(DEFAULT, key)}
+    if not changes:  # the default values: the committed map
+        return sim
     try:
-        path, sha256 = generated_map(**params)
+        path, sha256 = generated_map(**changes)
     except ValueError as error:  # a relief on which no hill gives the target's ground height
-        raise BadVariant(f"{name}: {error}; try another seed") from None
+        raise BadVariant(f"{name}: {error}; try another value") from None
     return _with_sensor(sim, surface=replace(surface, path=path, sha256=sha256))
 
 
@@ -189,6 +193,11 @@ SIM_OPTIONS: dict[str, SimOption] = {
                               "4,000: the target's north-south line; 5,250: the authors' 10,500-post width, the "
                               "seam 1,250 m east of the target). West of x = 4,000 the map keeps its relief, rescaled "
                               "to 0 to 380 m. Moved, it trains worse (docs/findings.md)."),
+    "dtm_tilt_y": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_tilt_y", tilt_y_m_per_km=v), -math.inf,
+                            True, math.inf, "a finite slope in m per km",
+                            "A north-south ramp added to the default exp3 map's relief before its rescale to 0 to "
+                            "380 m, in m per km of y (zero on the target's row; default 0): does a large-scale slope "
+                            "make the position readable? (docs/findings.md)."),
     "dtm_seed": SimOption(_with_dtm_seed, 0.0, True, 2.0 ** 32 - 1, "a whole number from 0 to 2^32 - 1",
                           "Seed of the default exp3 map's random hills and texture (default 20190603): another map "
                           "of the same kind, the same valley, hill top and 323.3 m under the target, to tell what "

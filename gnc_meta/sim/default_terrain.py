@@ -46,6 +46,9 @@ class DefaultTerrain:
     hills: int = 60  # random Gaussian hills
     waves: int = 400  # random sinusoids: the rough texture
     south_smooth_m: float = 2500.0  # below this y the texture and hills fade (the smoother southern site)
+    # Beyond the recipe: a north-south tilt [m per km of y, zero on the target's row] added to the
+    # relief before the rescale to elevation_range_m, to test what a large-scale ramp does.
+    tilt_y_m_per_km: float = 0.0
 
 
 DEFAULT = DefaultTerrain()
@@ -98,6 +101,7 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     a = 0.012 * wavelength[:, None]
     relief += (a * np.cos(by)).T @ np.sin(ax) + (a * np.sin(by)).T @ np.cos(ax)
     z += north * relief
+    z += params.tilt_y_m_per_km * (Y - params.target_xy_m[1]) / 1000.0
     lo, hi = params.elevation_range_m
     z = lo + (hi - lo) * (z - z.min()) / (z.max() - z.min())
     z = target_hill(z, X, Y, params)
@@ -116,24 +120,34 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
 GENERATED_DIR = "data/dtm/generated"  # git-ignored: maps the code writes again when they are needed
 
 
+# What each generated map's file was made from: {path: the DefaultTerrain fields changed}.
+GENERATED_PARAMS: dict[str, dict] = {}
+_NAMES = {"seam_x_m": "seam", "seed": "seed", "tilt_y_m_per_km": "tilt-y"}  # in the file's name
+
+
 @functools.lru_cache(maxsize=None)
-def generated_map(seam_x_m: float = DEFAULT.seam_x_m, seed: int = DEFAULT.seed) -> tuple[str, str]:
-    """The default map with its doubling seam at DTM x = `seam_x_m` (DefaultTerrain.seam_x_m) and
-    its random relief drawn from `seed` (DefaultTerrain.seed): (path, sha256) of its file under
-    GENERATED_DIR, generated here (once a process) and written when the file is absent or differs,
-    so that the file always matches this code. A ValueError when no hill gives the target's
-    ground height on that seed's relief."""
-    params = dataclasses.replace(DEFAULT, seam_x_m=float(seam_x_m), seed=int(seed))
+def _generated(changes: tuple[tuple[str, float], ...]) -> tuple[str, str]:
+    params = dataclasses.replace(DEFAULT, **dict(changes))
     terrain, raw = generate_default(params)
     data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
-    parts = ([f"seam-{seam_x_m:g}"] if params.seam_x_m != DEFAULT.seam_x_m else []) + (
-        [f"seed-{seed}"] if params.seed != DEFAULT.seed else [])
-    sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-{'-'.join(parts) or 'default'}.npz"
+    name = "-".join(f"{_NAMES[key]}-{value:g}" for key, value in changes) or "default"
+    sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-{name}.npz"
     full = resolve(path)
     if not full.is_file() or file_sha256(full) != sha:
         full.parent.mkdir(parents=True, exist_ok=True)
         io.atomic_write(full, lambda p: p.write_bytes(data))
+    GENERATED_PARAMS[path] = dict(changes)
     return path, sha
+
+
+def generated_map(**changes) -> tuple[str, str]:
+    """The default map with some of its DefaultTerrain fields changed (seam_x_m, seed,
+    tilt_y_m_per_km): (path, sha256) of its file under GENERATED_DIR, generated here (once a
+    process) and written when the file is absent or differs, so that the file always matches this
+    code. A ValueError when no hill gives the target's ground height on that relief."""
+    kinds = {"seam_x_m": float, "seed": int, "tilt_y_m_per_km": float}
+    changed = {key: kinds[key](value) for key, value in changes.items() if kinds[key](value) != getattr(DEFAULT, key)}
+    return _generated(tuple((key, changed[key]) for key in kinds if key in changed))
 
 
 def target_hill(z: np.ndarray, X: np.ndarray, Y: np.ndarray, params: DefaultTerrain) -> np.ndarray:
