@@ -396,7 +396,8 @@ def bad_values(key: str) -> list[str]:
         return ["nan", "1", "", "x" + option.choices[0]]
     below = [f"{option.low - 0.5:g}"] + ([] if option.low_inclusive else [f"{option.low:g}"])
     above = [f"{option.high + 0.5:g}"] if option.high != float("inf") else []
-    numbers = ["nan", "inf", "-inf", "-1"] + below + above
+    negative = ["-1"] if -1 < option.low or (-1 == option.low and not option.low_inclusive) else []
+    numbers = ["nan", "inf", "-inf"] + negative + below + above
     if option.kind == "range":
         good = f"{option.low + 1:g}"
         return [f"{v}..{good}" for v in numbers] + [f"{good}..{v}" for v in numbers] + [good, f"{good}..{option.low + 0.5:g}"]
