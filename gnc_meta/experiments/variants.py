@@ -188,7 +188,8 @@ SIM_OPTIONS: dict[str, SimOption] = {
     "srp": SimOption(lambda sim, v: _with_asteroid(sim, srp_mps2=_symmetric(v)), 0.0, True, math.inf,
                      "a finite number >= 0", "Half-width of the per-axis solar radiation pressure acceleration in "
                      "m/s^2 (paper: 1e-6; 0: none)."),
-    "dtm_seam_x_m": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_seam_x_m", seam_x_m=v), 4000.0, True, 8000.0, "a DTM-frame x from 4,000 to 8,000 m",
+    "dtm_seam_x_m": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_seam_x_m", seam_x_m=v), 4000.0, True,
+                              8000.0, "a DTM-frame x from 4,000 to 8,000 m",
                               "Where the default exp3 map's doubling reflects it, as a DTM-frame x in m (default "
                               "4,000: the target's north-south line; 5,250: the authors' 10,500-post width, the "
                               "seam 1,250 m east of the target). West of x = 4,000 the map keeps its relief, rescaled "

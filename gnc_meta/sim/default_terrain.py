@@ -122,7 +122,8 @@ GENERATED_DIR = "data/dtm/generated"  # git-ignored: maps the code writes again 
 
 # What each generated map's file was made from: {path: the DefaultTerrain fields changed}.
 GENERATED_PARAMS: dict[str, dict] = {}
-_NAMES = {"seam_x_m": "seam", "seed": "seed", "tilt_y_m_per_km": "tilt-y"}  # in the file's name
+# The fields a generated map may change: (their name in the file's name, their type).
+_FIELDS = {"seam_x_m": ("seam", float), "seed": ("seed", int), "tilt_y_m_per_km": ("tilt-y", float)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -130,7 +131,7 @@ def _generated(changes: tuple[tuple[str, float], ...]) -> tuple[str, str]:
     params = dataclasses.replace(DEFAULT, **dict(changes))
     terrain, raw = generate_default(params)
     data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
-    name = "-".join(f"{_NAMES[key]}-{value:g}" for key, value in changes) or "default"
+    name = "-".join(f"{_FIELDS[key][0]}-{value:g}" for key, value in changes) or "default"
     sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-{name}.npz"
     full = resolve(path)
     if not full.is_file() or file_sha256(full) != sha:
@@ -145,9 +146,8 @@ def generated_map(**changes) -> tuple[str, str]:
     tilt_y_m_per_km): (path, sha256) of its file under GENERATED_DIR, generated here (once a
     process) and written when the file is absent or differs, so that the file always matches this
     code. A ValueError when no hill gives the target's ground height on that relief."""
-    kinds = {"seam_x_m": float, "seed": int, "tilt_y_m_per_km": float}
-    changed = {key: kinds[key](value) for key, value in changes.items() if kinds[key](value) != getattr(DEFAULT, key)}
-    return _generated(tuple((key, changed[key]) for key in kinds if key in changed))
+    typed = {key: _FIELDS[key][1](value) for key, value in changes.items()}
+    return _generated(tuple((key, typed[key]) for key in _FIELDS if key in typed and typed[key] != getattr(DEFAULT, key)))
 
 
 def target_hill(z: np.ndarray, X: np.ndarray, Y: np.ndarray, params: DefaultTerrain) -> np.ndarray:
