@@ -397,7 +397,7 @@ def bad_values(key: str) -> list[str]:
     below = [f"{option.low - 0.5:g}"] + ([] if option.low_inclusive else [f"{option.low:g}"])
     above = [f"{option.high + 0.5:g}"] if option.high != float("inf") else []
     negative = ["-1"] if -1 < option.low or (-1 == option.low and not option.low_inclusive) else []
-    numbers = ["nan", "inf", "-inf"] + negative + below + above
+    numbers = ["nan", "inf", "-inf"] + negative + below + above + ([f"{max(option.low, 0) + 0.5:g}"] if option.whole else [])
     if option.kind == "range":
         good = f"{option.low + 1:g}"
         return [f"{v}..{good}" for v in numbers] + [f"{good}..{v}" for v in numbers] + [good, f"{good}..{option.low + 0.5:g}"]

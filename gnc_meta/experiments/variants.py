@@ -40,6 +40,7 @@ class SimOption:
     help: str
     kind: str = "number"
     choices: tuple[str, ...] = ()
+    whole: bool = False  # whole numbers only (a seed)
 
     def check(self, value, name: str):
         if self.kind == "choice":
@@ -49,7 +50,8 @@ class SimOption:
         numbers = tuple(value) if self.kind == "range" else (value,)
         for number in numbers:
             above = number >= self.low if self.low_inclusive else number > self.low
-            if not (above and number <= self.high and math.isfinite(number)):  # NaN fails every comparison
+            whole = not self.whole or float(number).is_integer()
+            if not (above and number <= self.high and math.isfinite(number) and whole):  # NaN fails every comparison
                 raise BadVariant(f"{name} must be {self.expected}, got {self.text(value)}")
         if self.kind == "range" and (len(numbers) != 2 or numbers[0] > numbers[1]):
             raise BadVariant(f"{name} must be LOW{RANGE_SEPARATOR}HIGH with LOW <= HIGH, got {self.text(value)}")
@@ -159,12 +161,6 @@ def _with_generated_map(sim: LanderSpec, name: str, **params) -> LanderSpec:
     return _with_sensor(sim, surface=replace(surface, path=path, sha256=sha256))
 
 
-def _with_dtm_seed(sim: LanderSpec, seed: float) -> LanderSpec:
-    if not float(seed).is_integer():
-        raise BadVariant(f"dtm_seed must be a whole number, got {seed:g}")
-    return _with_generated_map(sim, "dtm_seed", seed=int(seed))
-
-
 _DIVISOR = "a finite divisor of the failed thrust, at least 1"  # a failed engine keeps 1 / factor of its thrust
 SIM_OPTIONS: dict[str, SimOption] = {
     "lateral_factor": SimOption(lambda sim, v: _with_failure(sim, lateral_factor=v), 1.0, True, math.inf, _DIVISOR,
@@ -199,10 +195,12 @@ SIM_OPTIONS: dict[str, SimOption] = {
                             "A north-south ramp added to the default exp3 map's relief before its rescale to 0 to "
                             "380 m, in m per km of y (zero on the target's row; default 0): does a large-scale slope "
                             "make the position readable? (docs/findings.md)."),
-    "dtm_seed": SimOption(_with_dtm_seed, 0.0, True, 2.0 ** 32 - 1, "a whole number from 0 to 2^32 - 1",
+    "dtm_seed": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_seed", seed=int(v)), 0.0, True, 2.0 ** 32 - 1,
+                          "a whole number from 0 to 2^32 - 1",
                           "Seed of the default exp3 map's random hills and texture (default 20190603): another map "
                           "of the same kind, the same valley, hill top and 323.3 m under the target, to tell what "
-                          "belongs to our generated map from what belongs to the training (docs/findings.md)."),
+                          "belongs to our generated map from what belongs to the training (docs/findings.md).",
+                          whole=True),
     # The asteroid's initial conditions, shaping, gravity and LIDAR, one option per item of the
     # authors' exp6 (REFERENCE, the exp6-authors experiment), so that each can be ablated.
     "speed": SimOption(lambda sim, v: _with_initial(sim, speed_mps=tuple(v)), 0.0, False, math.inf,
