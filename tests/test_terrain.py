@@ -236,7 +236,8 @@ def test_another_map_seed_draws_other_relief_about_the_same_target_site(default)
 
 def test_map_options_combine_in_any_order_and_a_tilt_ramps_the_relief(default):
     """exp3@dtm_seed=1,dtm_tilt_y=30 is one map, whatever the order of its options; the tilt makes
-    the ground rise northwards (a plane fit's y slope) and keeps 323.3 m under the target."""
+    the ground rise northwards (a plane fit's y slope) and keeps 323.3 m under the target; an
+    east-west tilt makes it rise eastwards where the descents fly, westwards in the mirror image."""
     one = experiments.get_variant("exp3@dtm_seed=1,dtm_tilt_y=30").sim.observation.surface
     other = experiments.get_variant("exp3@dtm_tilt_y=30,dtm_seed=1").sim.observation.surface
     plain = experiments.get_variant("exp3@dtm_seed=1").sim.observation.surface
@@ -249,6 +250,16 @@ def test_map_options_combine_in_any_order_and_a_tilt_ramps_the_relief(default):
     tilted = read_terrain(one.path, one.sha256)
     assert y_slope(one) - y_slope(plain) > 0.01 and tilted.elevation_at(4000.0, 4000.0) == pytest.approx(323.3, abs=1e-4)
     assert experiments.get_variant("exp3@dtm_tilt_y=0").sim.observation.surface.path == tr.DEFAULT_PATH
+
+    def x_slope(surface, columns):  # m per m, along x over the given columns of the descents' rows
+        z = read_terrain(surface.path, surface.sha256).elevation_m[400:1200:8, columns].astype(float)
+        return np.polyfit(np.arange(z.shape[1]) * 5.0 * columns.step, z.mean(axis=0), 1)[0]
+
+    # An east-west tilt is the slope east of the seam (where the descents fly), the opposite west of it.
+    east, west = slice(800, 1300, 8), slice(300, 800, 8)
+    rising = experiments.get_variant("exp3@dtm_seed=1,dtm_tilt_x=60").sim.observation.surface
+    assert x_slope(rising, east) - x_slope(plain, east) > 0.01 and x_slope(rising, west) - x_slope(plain, west) < -0.01
+    assert read_terrain(rising.path, rising.sha256).elevation_at(4000.0, 4000.0) == pytest.approx(323.3, abs=1e-4)
 
 
 # ----- bad terrain files where an experiment reads them --------------------------

@@ -195,6 +195,12 @@ SIM_OPTIONS: dict[str, SimOption] = {
                             "A north-south ramp added to the default exp3 map's relief before its rescale to 0 to "
                             "380 m, in m per km of y (zero on the target's row; default 0): does a large-scale slope "
                             "make the position readable? (docs/findings.md)."),
+    "dtm_tilt_x": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_tilt_x", tilt_x_m_per_km=v), -math.inf,
+                            True, math.inf, "a finite slope in m per km",
+                            "An east-west ramp added to the default exp3 map's relief before its rescale to 0 to "
+                            "380 m, in m per km of x east of the doubling's seam, where the descents fly (mirrored "
+                            "west of it; zero on the seam; default 0). Our map's own is about -60 m/km there: does "
+                            "it make the position readable? (docs/findings.md)."),
     "dtm_seed": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_seed", seed=int(v)), 0.0, True, 2.0 ** 32 - 1,
                           "a whole number from 0 to 2^32 - 1",
                           "Seed of the default exp3 map's random hills and texture (default 20190603): another map "

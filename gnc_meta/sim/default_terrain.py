@@ -49,6 +49,9 @@ class DefaultTerrain:
     # Beyond the recipe: a north-south tilt [m per km of y, zero on the target's row] added to the
     # relief before the rescale to elevation_range_m, to test what a large-scale ramp does.
     tilt_y_m_per_km: float = 0.0
+    # The same east-west [m per km of x east of the seam, where the descents fly; zero on the
+    # seam]: added to the half map as the opposite slope, which its mirror image turns round.
+    tilt_x_m_per_km: float = 0.0
 
 
 DEFAULT = DefaultTerrain()
@@ -102,6 +105,7 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     relief += (a * np.cos(by)).T @ np.sin(ax) + (a * np.sin(by)).T @ np.cos(ax)
     z += north * relief
     z += params.tilt_y_m_per_km * (Y - params.target_xy_m[1]) / 1000.0
+    z -= params.tilt_x_m_per_km * (X - params.seam_x_m) / 1000.0
     lo, hi = params.elevation_range_m
     z = lo + (hi - lo) * (z - z.min()) / (z.max() - z.min())
     z = target_hill(z, X, Y, params)
@@ -123,7 +127,8 @@ GENERATED_DIR = "data/dtm/generated"  # git-ignored: maps the code writes again 
 # What each generated map's file was made from: {path: the DefaultTerrain fields changed}.
 GENERATED_PARAMS: dict[str, dict] = {}
 # The fields a generated map may change: (their name in the file's name, their type).
-_FIELDS = {"seam_x_m": ("seam", float), "seed": ("seed", int), "tilt_y_m_per_km": ("tilt-y", float)}
+_FIELDS = {"seam_x_m": ("seam", float), "seed": ("seed", int), "tilt_y_m_per_km": ("tilt-y", float),
+           "tilt_x_m_per_km": ("tilt-x", float)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -143,7 +148,7 @@ def _generated(changes: tuple[tuple[str, float], ...]) -> tuple[str, str]:
 
 def generated_map(**changes) -> tuple[str, str]:
     """The default map with some of its DefaultTerrain fields changed (seam_x_m, seed,
-    tilt_y_m_per_km): (path, sha256) of its file under GENERATED_DIR, generated here (once a
+    tilt_y_m_per_km, tilt_x_m_per_km): (path, sha256) of its file under GENERATED_DIR, generated here (once a
     process) and written when the file is absent or differs, so that the file always matches this
     code. A ValueError when no hill gives the target's ground height on that relief."""
     typed = {key: _FIELDS[key][1](value) for key, value in changes.items()}
