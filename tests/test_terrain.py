@@ -262,6 +262,40 @@ def test_map_options_combine_in_any_order_and_a_tilt_ramps_the_relief(default):
     assert read_terrain(rising.path, rising.sha256).elevation_at(4000.0, 4000.0) == pytest.approx(323.3, abs=1e-4)
 
 
+
+def test_a_real_relief_replaces_the_drawn_one_about_the_same_target_site(default, tmp_path, monkeypatch):
+    """exp3@dtm_relief=NAME: the committed real relief (sha256 checked), rescaled to 0 to 380 m,
+    with the same hill about the target; it replaces the drawn relief, so a map seed is refused."""
+    for name in default_terrain.RELIEFS:
+        surface = experiments.get_variant(f"exp3@dtm_relief={name}").sim.observation.surface
+        real = read_terrain(surface.path, surface.sha256)
+        assert np.median(np.abs(real.elevation_m - default.elevation_m)) > 10.0
+        assert real.elevation_at(4000.0, 4000.0) == pytest.approx(323.3, abs=1e-4)
+        assert real.elevation_at(*tr.DEFAULT.hill_top_xy_m) == pytest.approx(350.0)
+        assert real.elevation_m.min() == 0.0 and real.elevation_m.max() <= 380.0 and real.covers(surface.cover_m)
+        # the hill raises the relief's own ground under the target by at most 20 m (the crop rule)
+        params = tr.DefaultTerrain(relief=name)
+        x, y = np.arange(801) * 5.0, np.arange(1601) * 5.0
+        z = default_terrain.real_relief(params, x, y)
+        assert 303.3 <= 380.0 * (z[800, 800] - z.min()) / (z.max() - z.min()) < 323.3
+    with pytest.raises(BadVariant, match="dtm_seed draws the relief that dtm_relief replaces"):
+        experiments.get_variant("exp3@dtm_relief=jacksboro,dtm_seed=3")
+    with pytest.raises(BadVariant, match="must be one of"):
+        experiments.get_variant("exp3@dtm_relief=moon")
+    path, sha, posting, key = default_terrain.RELIEFS["jacksboro"]
+    changed = tmp_path / "relief.npz"
+    changed.write_bytes(resolve(path).read_bytes()[:-1] + b"x")
+    monkeypatch.setitem(default_terrain.RELIEFS, "jacksboro", (str(changed), sha, posting, key))
+    with pytest.raises(TerrainError, match="not the committed file"):
+        default_terrain.real_relief(tr.DefaultTerrain(relief="jacksboro"), np.arange(11) * 5.0, np.arange(11) * 5.0)
+
+
+def test_a_generated_map_that_buries_the_target_is_refused():
+    """A map option that would put the ground above a variant's target is one clear error."""
+    with pytest.raises(BadVariant, match=r"ground under the target \(.* m\) is above the target \(169 m\)"):
+        experiments.get_variant("exp3-pointing-south@dtm_tilt_y=-100")
+
+
 # ----- bad terrain files where an experiment reads them --------------------------
 
 def small_terrain(path: Path, posting=100.0, size_m=8000.0, value=150.0) -> str:

@@ -45,7 +45,7 @@ EXP3_SIM = LanderSpec(
 
 # Beyond the paper: where the map's doubling seam lies and which random relief the generated map
 # has (experiments/variants.py), to test their effects.
-TERRAIN_OPTIONS = ("dtm_seam_x_m", "dtm_seed", "dtm_tilt_y", "dtm_tilt_x")
+TERRAIN_OPTIONS = ("dtm_seam_x_m", "dtm_seed", "dtm_tilt_y", "dtm_tilt_x", "dtm_relief")
 
 EXP3 = ExperimentSpec(
     name="exp3",

@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 from gnc_meta.common.errors import UserError
 from gnc_meta.experiments.base import ExperimentSpec
+from gnc_meta.sim.default_terrain import RELIEFS
 from gnc_meta.sim.sensors import DOPPLER_MODELS
 from gnc_meta.sim.spec import AsteroidSpec, LanderSpec, box
 
@@ -154,10 +155,18 @@ def _with_generated_map(sim: LanderSpec, name: str, **params) -> LanderSpec:
                if value != getattr(DEFAULT, key)}
     if not changes:  # the default values: the committed map
         return sim
+    if changes.get("relief") and "seed" in changes:
+        raise BadVariant("dtm_seed draws the relief that dtm_relief replaces; set only one of them")
     try:
         path, sha256 = generated_map(**changes)
     except ValueError as error:  # a relief on which no hill gives the target's ground height
         raise BadVariant(f"{name}: {error}; try another value") from None
+    from gnc_meta.sim.terrain import read_terrain
+
+    ground = read_terrain(path, sha256).elevation_at(*surface.target_m[:2])
+    if ground >= surface.target_m[2]:
+        raise BadVariant(f"{name}: that map's ground under the target ({ground:.1f} m) is above the target "
+                         f"({surface.target_m[2]:g} m); try another value")
     return _with_sensor(sim, surface=replace(surface, path=path, sha256=sha256))
 
 
@@ -201,6 +210,12 @@ SIM_OPTIONS: dict[str, SimOption] = {
                             "380 m, in m per km of x east of the doubling's seam, where the descents fly (mirrored "
                             "west of it; zero on the seam; default 0). Our map's own is about -60 m/km there: does "
                             "it make the position readable? (docs/findings.md)."),
+    "dtm_relief": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_relief", relief=v), 0.0, True, math.inf, "",
+                            "A real relief in place of the default exp3 map's drawn valley, hills and texture, "
+                            "rescaled to 0 to 380 m and given the same hill about the target (323.3 m under it): "
+                            "jacksboro, an Earth DEM of 74.5 x 92.5 m posts (no Mars DTM of that size can be had "
+                            "here; data/dtm/README.md). Is our drawn map like a real one? (docs/findings.md).",
+                            kind="choice", choices=tuple(RELIEFS)),
     "dtm_seed": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_seed", seed=int(v)), 0.0, True, 2.0 ** 32 - 1,
                           "a whole number from 0 to 2^32 - 1",
                           "Seed of the default exp3 map's random hills and texture (default 20190603): another map "

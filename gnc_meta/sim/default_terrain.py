@@ -52,6 +52,9 @@ class DefaultTerrain:
     # The same east-west [m per km of x east of the seam, where the descents fly; zero on the
     # seam]: added to the half map as the opposite slope, which its mirror image turns round.
     tilt_x_m_per_km: float = 0.0
+    # Beyond the recipe: a real relief (a name in RELIEFS) in place of the drawn valley, hills
+    # and texture, then rescaled, given the target's hill and doubled as the drawn one is.
+    relief: str = ""
 
 
 DEFAULT = DefaultTerrain()
@@ -68,15 +71,60 @@ def reflect_join(elevation: np.ndarray, axis: str = "x") -> np.ndarray:
     raise TerrainError(f"--double must be x, y or none, got {axis!r}")
 
 
-def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.ndarray]:
-    """The default map and its stored decimetre values (uint16), from `params` alone."""
+# Real reliefs a map may take (DefaultTerrain.relief): (file, its sha256, its posts' x and y
+# spacing [m], the file's elevation array's key). data/dtm/README.md says where each is from.
+RELIEFS = {
+    # matplotlib's sample DEM of the Jacksboro fault, Tennessee: 3 arc-second posts, 74.5 m
+    # east-west x 92.5 m north-south at its 36.6 deg latitude, row 0 northmost (Earth, not Mars:
+    # no Mars DTM of that size can be had here).
+    "jacksboro": ("data/dtm/relief/jacksboro.npz", "d493f50a33e82a4420494c54d1fca1539d177bdc27ab190bc5fe6e92f62fb637",
+                  (74.5, 92.5), "elevation"),
+}
+
+
+def real_relief(params: DefaultTerrain, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The real relief params.relief (RELIEFS) [m] on the half map's posts x (nx,), y (ny,),
+    bilinear between its own posts, north up. Where on the relief: the half map's centre on
+    the relief's centre moved by the shortest step (a 500 m grid) that puts the rescaled ground
+    under the target within 20 m below params.target_ground_m, so that the target's hill
+    (target_hill) raises it little; a rule of geometry, chosen before any training on it."""
+    if params.relief not in RELIEFS:
+        raise ValueError(f"no relief named {params.relief!r}; one of {', '.join(RELIEFS)}")
+    path, sha256, (dx, dy), key = RELIEFS[params.relief]
+    full = resolve(path)
+    if not full.is_file() or file_sha256(full) != sha256:
+        raise TerrainError(f"{path} is missing or not the committed file (sha256 {sha256[:12]}...)")
+    with np.load(full, allow_pickle=False) as data:
+        z = data[key].astype(np.float64)[::-1]  # row 0 southmost, as the map's y
+    rows, cols = z.shape
+    spare_x, spare_y = (cols - 1) * dx - (x[-1] - x[0]), (rows - 1) * dy - (y[-1] - y[0])
+    if spare_x < 0 or spare_y < 0:
+        raise TerrainError(f"relief {params.relief} ({(cols - 1) * dx:g} x {(rows - 1) * dy:g} m) is smaller than the half map")
+
+    def sampled(ox: float, oy: float) -> np.ndarray:
+        u = (x - (x[0] + x[-1]) / 2 + ox) / dx + (cols - 1) / 2  # fractional column of each post
+        v = (y - (y[0] + y[-1]) / 2 + oy) / dy + (rows - 1) / 2
+        j, i = np.minimum(u.astype(int), cols - 2), np.minimum(v.astype(int), rows - 2)
+        fu, fv = (u - j)[None, :], (v - i)[:, None]
+        return ((1 - fv) * ((1 - fu) * z[i][:, j] + fu * z[i][:, j + 1])
+                + fv * ((1 - fu) * z[i + 1][:, j] + fu * z[i + 1][:, j + 1]))
+
+    lo, hi = params.elevation_range_m
+    tj, ti = round(params.target_xy_m[0] / params.posting_m), round(params.target_xy_m[1] / params.posting_m)
+    steps = [(ox, oy) for ox in np.arange(-spare_x // 2 // 500, spare_x // 2 // 500 + 1) * 500.0
+             for oy in np.arange(-spare_y // 2 // 500, spare_y // 2 // 500 + 1) * 500.0]
+    for ox, oy in sorted(steps, key=lambda o: (np.hypot(*o), o)):
+        relief = sampled(ox, oy)
+        ground = lo + (hi - lo) * (relief[ti, tj] - relief.min()) / (relief.max() - relief.min())
+        if params.target_ground_m - 20.0 <= ground < params.target_ground_m:
+            return relief
+    raise ValueError(f"no place on relief {params.relief} puts {params.target_ground_m:g} m under the target")
+
+
+def drawn_relief(params: DefaultTerrain, x: np.ndarray, y: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """The recipe's relief [m] on the half map's posts x (nx,), y (ny,) (X, Y their grids),
+    before its rescale: the valley, the hills and the texture, drawn from params.seed."""
     rng = np.random.default_rng(params.seed)
-    post = params.posting_m
-    if params.seam_x_m < params.half_width_m:
-        raise ValueError(f"the seam ({params.seam_x_m:g} m) must not be west of the draws' span ({params.half_width_m:g} m)")
-    x = np.arange(round(params.seam_x_m / post) + 1) * post  # (nx,)
-    y = np.arange(round(params.height_m / post) + 1) * post  # (ny,)
-    X, Y = np.meshgrid(x, y)  # (ny, nx)
     # A valley meandering north-south, 1.5 km from the seam, 200 m deep.
     centre = 2200.0 + 500.0 * np.sin(2 * np.pi * Y / 6000.0 + 0.7)
     z = 200.0 * (1.0 - np.exp(-((X - centre) / 700.0) ** 2))
@@ -104,6 +152,18 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     a = 0.012 * wavelength[:, None]
     relief += (a * np.cos(by)).T @ np.sin(ax) + (a * np.sin(by)).T @ np.cos(ax)
     z += north * relief
+    return z
+
+
+def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.ndarray]:
+    """The default map and its stored decimetre values (uint16), from `params` alone."""
+    post = params.posting_m
+    if params.seam_x_m < params.half_width_m:
+        raise ValueError(f"the seam ({params.seam_x_m:g} m) must not be west of the draws' span ({params.half_width_m:g} m)")
+    x = np.arange(round(params.seam_x_m / post) + 1) * post  # (nx,)
+    y = np.arange(round(params.height_m / post) + 1) * post  # (ny,)
+    X, Y = np.meshgrid(x, y)  # (ny, nx)
+    z = real_relief(params, x, y) if params.relief else drawn_relief(params, x, y, X, Y)
     z += params.tilt_y_m_per_km * (Y - params.target_xy_m[1]) / 1000.0
     z -= params.tilt_x_m_per_km * (X - params.seam_x_m) / 1000.0
     lo, hi = params.elevation_range_m
@@ -112,8 +172,9 @@ def generate_default(params: DefaultTerrain = DEFAULT) -> tuple[TerrainMap, np.n
     z = np.clip(z, lo, hi)
     tx, ty = params.target_xy_m
     raw = np.round(reflect_join(z) / params.quantum_m).astype(np.uint16)
-    source = (f"gnc-meta default exp3 terrain (gnc_meta.world.dtm.DefaultTerrain, seed {params.seed}): valley and "
-              f"hills, {lo:g} to {hi:g} m, {params.target_ground_m:g} m under the target at ({tx:g}, {ty:g}) m "
+    relief = f"the real relief {params.relief}" if params.relief else "valley and hills"
+    source = (f"gnc-meta default exp3 terrain (gnc_meta.world.dtm.DefaultTerrain, seed {params.seed}): {relief}, "
+              f"{lo:g} to {hi:g} m, {params.target_ground_m:g} m under the target at ({tx:g}, {ty:g}) m "
               f"on a hill with its {params.hill_top_m:g} m top at {params.hill_top_xy_m}, {post:g} m posts, "
               "reflected and joined along x"
               + (f" about x = {params.seam_x_m:g} m" if params.seam_x_m != params.half_width_m else ""))
@@ -128,7 +189,7 @@ GENERATED_DIR = "data/dtm/generated"  # git-ignored: maps the code writes again 
 GENERATED_PARAMS: dict[str, dict] = {}
 # The fields a generated map may change: (their name in the file's name, their type).
 _FIELDS = {"seam_x_m": ("seam", float), "seed": ("seed", int), "tilt_y_m_per_km": ("tilt-y", float),
-           "tilt_x_m_per_km": ("tilt-x", float)}
+           "tilt_x_m_per_km": ("tilt-x", float), "relief": ("relief", str)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -136,7 +197,8 @@ def _generated(changes: tuple[tuple[str, float], ...]) -> tuple[str, str]:
     params = dataclasses.replace(DEFAULT, **dict(changes))
     terrain, raw = generate_default(params)
     data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
-    name = "-".join(f"{_FIELDS[key][0]}-{value:g}" for key, value in changes) or "default"
+    name = "-".join(f"{_FIELDS[key][0]}-{value if isinstance(value, str) else format(value, 'g')}"
+                    for key, value in changes) or "default"
     sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-{name}.npz"
     full = resolve(path)
     if not full.is_file() or file_sha256(full) != sha:
@@ -148,7 +210,7 @@ def _generated(changes: tuple[tuple[str, float], ...]) -> tuple[str, str]:
 
 def generated_map(**changes) -> tuple[str, str]:
     """The default map with some of its DefaultTerrain fields changed (seam_x_m, seed,
-    tilt_y_m_per_km, tilt_x_m_per_km): (path, sha256) of its file under GENERATED_DIR, generated here (once a
+    tilt_y_m_per_km, tilt_x_m_per_km, relief): (path, sha256) of its file under GENERATED_DIR, generated here (once a
     process) and written when the file is absent or differs, so that the file always matches this
     code. A ValueError when no hill gives the target's ground height on that relief."""
     typed = {key: _FIELDS[key][1](value) for key, value in changes.items()}
