@@ -278,7 +278,7 @@ def test_a_real_relief_replaces_the_drawn_one_about_the_same_target_site(default
         x, y = np.arange(801) * 5.0, np.arange(1601) * 5.0
         z = default_terrain.real_relief(params, x, y)
         assert 303.3 <= 380.0 * (z[800, 800] - z.min()) / (z.max() - z.min()) < 323.3
-    with pytest.raises(BadVariant, match="dtm_seed draws the relief that dtm_relief replaces"):
+    with pytest.raises(BadVariant, match="draw the relief that dtm_relief replaces"):
         experiments.get_variant("exp3@dtm_relief=jacksboro,dtm_seed=3")
     with pytest.raises(BadVariant, match="must be one of"):
         experiments.get_variant("exp3@dtm_relief=moon")
@@ -288,6 +288,23 @@ def test_a_real_relief_replaces_the_drawn_one_about_the_same_target_site(default
     monkeypatch.setitem(default_terrain.RELIEFS, "jacksboro", (str(changed), sha, posting, key))
     with pytest.raises(TerrainError, match="not the committed file"):
         default_terrain.real_relief(tr.DefaultTerrain(relief="jacksboro"), np.arange(11) * 5.0, np.arange(11) * 5.0)
+
+
+def test_a_texture_seed_lays_another_maps_texture_over_these_hills():
+    """exp3@dtm_texture_seed=S: the sinusoids of the map dtm_seed=S draws, over this map's
+    valley and hills; its own seed as the texture seed gives its own map."""
+    def relief(**fields):
+        params = tr.DefaultTerrain(**fields)
+        x, y = np.arange(0, 4001, 40.0), np.arange(0, 8001, 40.0)
+        X, Y = np.meshgrid(x, y)
+        return default_terrain.drawn_relief(params, x, y, X, Y)
+
+    own, ours, theirs = relief(seed=1), relief(), relief(texture_seed=1)
+    np.testing.assert_array_equal(relief(seed=1, texture_seed=1), own)
+    valley_hills = relief(waves=0)  # the recipe without its texture
+    np.testing.assert_allclose(theirs - valley_hills, own - relief(seed=1, waves=0), atol=1e-9)  # map 1's texture
+    assert np.abs(theirs - ours).mean() > 1.0
+    assert experiments.get_variant("exp3@dtm_texture_seed=1").sim.observation.surface.path.endswith("texture-1.npz")
 
 
 def test_a_generated_map_that_buries_the_target_is_refused():

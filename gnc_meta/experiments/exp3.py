@@ -45,7 +45,7 @@ EXP3_SIM = LanderSpec(
 
 # Beyond the paper: where the map's doubling seam lies and which random relief the generated map
 # has (experiments/variants.py), to test their effects.
-TERRAIN_OPTIONS = ("dtm_seam_x_m", "dtm_seed", "dtm_tilt_y", "dtm_tilt_x", "dtm_relief")
+TERRAIN_OPTIONS = ("dtm_seam_x_m", "dtm_seed", "dtm_tilt_y", "dtm_tilt_x", "dtm_relief", "dtm_texture_seed")
 
 EXP3 = ExperimentSpec(
     name="exp3",

@@ -155,8 +155,8 @@ def _with_generated_map(sim: LanderSpec, name: str, **params) -> LanderSpec:
                if value != getattr(DEFAULT, key)}
     if not changes:  # the default values: the committed map
         return sim
-    if changes.get("relief") and "seed" in changes:
-        raise BadVariant("dtm_seed draws the relief that dtm_relief replaces; set only one of them")
+    if changes.get("relief") and ("seed" in changes or "texture_seed" in changes):
+        raise BadVariant("dtm_seed and dtm_texture_seed draw the relief that dtm_relief replaces; set only one of them")
     try:
         path, sha256 = generated_map(**changes)
     except ValueError as error:  # a relief on which no hill gives the target's ground height
@@ -216,6 +216,11 @@ SIM_OPTIONS: dict[str, SimOption] = {
                             "jacksboro, an Earth DEM of 74.5 x 92.5 m posts (no Mars DTM of that size can be had "
                             "here; data/dtm/README.md). Is our drawn map like a real one? (docs/findings.md).",
                             kind="choice", choices=tuple(RELIEFS)),
+    "dtm_texture_seed": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_texture_seed", texture_seed=int(v)),
+                                  1.0, True, 2.0 ** 32 - 1, "a whole number from 1 to 2^32 - 1",
+                                  "The texture (the recipe's 400 sinusoids, 30 m to 1 km) of the map that dtm_seed=S "
+                                  "draws, over this map's valley and hills: which of the two makes a map readable? "
+                                  "(docs/findings.md).", whole=True),
     "dtm_seed": SimOption(lambda sim, v: _with_generated_map(sim, "dtm_seed", seed=int(v)), 0.0, True, 2.0 ** 32 - 1,
                           "a whole number from 0 to 2^32 - 1",
                           "Seed of the default exp3 map's random hills and texture (default 20190603): another map "

@@ -55,6 +55,9 @@ class DefaultTerrain:
     # Beyond the recipe: a real relief (a name in RELIEFS) in place of the drawn valley, hills
     # and texture, then rescaled, given the target's hill and doubled as the drawn one is.
     relief: str = ""
+    # Beyond the recipe: the texture (the sinusoids) of another seed's map over this seed's valley
+    # and hills (0: this seed's own), to tell which of the two makes a map easy to read.
+    texture_seed: int = 0
 
 
 DEFAULT = DefaultTerrain()
@@ -144,6 +147,9 @@ def drawn_relief(params: DefaultTerrain, x: np.ndarray, y: np.ndarray, X: np.nda
     relief = gy.T @ gx
     # Rough texture: sinusoids with random directions, wavelengths 30 m to 1 km, amplitude
     # 1.2 % of the wavelength; sin(a + b) = sin a cos b + cos a sin b splits x from y.
+    if params.texture_seed:  # that seed's stream where its own map draws its texture: past its hills
+        rng = np.random.default_rng(params.texture_seed)
+        rng.uniform(size=4 * params.hills)
     wavelength = np.exp(rng.uniform(np.log(30.0), np.log(1000.0), params.waves))
     angle, phase = rng.uniform(0, np.pi, params.waves), rng.uniform(0, 2 * np.pi, params.waves)
     k = 2 * np.pi / wavelength
@@ -189,7 +195,8 @@ GENERATED_DIR = "data/dtm/generated"  # git-ignored: maps the code writes again 
 GENERATED_PARAMS: dict[str, dict] = {}
 # The fields a generated map may change: (their name in the file's name, their type).
 _FIELDS = {"seam_x_m": ("seam", float), "seed": ("seed", int), "tilt_y_m_per_km": ("tilt-y", float),
-           "tilt_x_m_per_km": ("tilt-x", float), "relief": ("relief", str)}
+           "tilt_x_m_per_km": ("tilt-x", float), "relief": ("relief", str),
+           "texture_seed": ("texture", int)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -210,7 +217,7 @@ def _generated(changes: tuple[tuple[str, float], ...]) -> tuple[str, str]:
 
 def generated_map(**changes) -> tuple[str, str]:
     """The default map with some of its DefaultTerrain fields changed (seam_x_m, seed,
-    tilt_y_m_per_km, tilt_x_m_per_km, relief): (path, sha256) of its file under GENERATED_DIR, generated here (once a
+    tilt_y_m_per_km, tilt_x_m_per_km, relief, texture_seed): (path, sha256) of its file under GENERATED_DIR, generated here (once a
     process) and written when the file is absent or differs, so that the file always matches this
     code. A ValueError when no hill gives the target's ground height on that relief."""
     typed = {key: _FIELDS[key][1](value) for key, value in changes.items()}
