@@ -470,6 +470,21 @@ def test_variant_names_round_trip(key):
     assert back.sim == changed.sim and back.training_sim == changed.training_sim and back.sim != spec.sim
 
 
+@pytest.mark.parametrize("key", [key for key, option in SIM_OPTIONS.items() if option.kind == "number"])
+def test_variant_names_keep_every_digit(key):
+    """A value that %g would round (seed 1234563 to 1.23456e+06, 3.000003 to 3) keeps its digits
+    in the name, so the name reads back as the same physics and not a neighbour's."""
+    from gnc_meta.experiments.variants import variant
+
+    spec = next(s for s in experiments.REGISTRY.values() if key in s.options)
+    option, value = SIM_OPTIONS[key], good_value(key)
+    value = value + 1234560 if option.whole else value * (1 + 1e-6)
+    changed = variant(spec, **{key: value})
+    assert changed.name == f"{spec.name}@{key}={SIM_OPTIONS[key].text(value)}"
+    assert float(changed.name.rsplit("=", 1)[1]) == value
+    assert experiments.get_variant(changed.name).sim == changed.sim
+
+
 @pytest.mark.parametrize("seed", [-1, 2**63, 2**64, 10**30])
 @pytest.mark.parametrize("command", [("evaluate", DRDV_SPEC.name, "-p", "drdv", "-n", 5),
                                      ("train", SPEC.name, "--policy", "mlp", "--episodes", 30),

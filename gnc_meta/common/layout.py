@@ -29,6 +29,16 @@ from pathlib import Path
 DEFAULT_RESULTS_DIR = Path("results")
 
 
+def number_text(value: float) -> str:
+    """A number as a name spells it (a variant's, so its results directory's; a generated
+    map's file): short (%g) where that reads back as the same number, every digit where it
+    would not (%g keeps six: seed 20190603 would read back as 20190600)."""
+    short = f"{value:g}"
+    if float(short) == value:
+        return short
+    return str(int(value)) if float(value).is_integer() else repr(float(value))
+
+
 def dir_option(results_dir: Path) -> str:
     """The --results-dir option a suggested command needs (none for the default), so that
     following a hint acts on the same results."""

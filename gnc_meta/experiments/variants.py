@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 from gnc_meta.common.errors import UserError
+from gnc_meta.common.layout import number_text
 from gnc_meta.experiments.base import ExperimentSpec
 from gnc_meta.sim.default_terrain import RELIEFS
 from gnc_meta.sim.sensors import DOPPLER_MODELS
@@ -77,8 +78,8 @@ class SimOption:
         if self.kind == "choice":
             return str(value)
         if self.kind == "range":
-            return RANGE_SEPARATOR.join(f"{v:g}" for v in value)
-        return f"{value:g}"
+            return RANGE_SEPARATOR.join(number_text(v) for v in value)
+        return number_text(value)
 
 
 def _with_failure(sim: LanderSpec, **changes) -> LanderSpec:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gnc_meta.common import io
+from gnc_meta.common.layout import number_text
 from gnc_meta.sim.terrain import TerrainError, TerrainMap, file_sha256, resolve, terrain_bytes
 
 
@@ -204,7 +205,7 @@ def _generated(changes: tuple[tuple[str, float], ...]) -> tuple[str, str]:
     params = dataclasses.replace(DEFAULT, **dict(changes))
     terrain, raw = generate_default(params)
     data = terrain_bytes(terrain, raw, scale_m=params.quantum_m)
-    name = "-".join(f"{_FIELDS[key][0]}-{value if isinstance(value, str) else format(value, 'g')}"
+    name = "-".join(f"{_FIELDS[key][0]}-{value if isinstance(value, str) else number_text(value)}"
                     for key, value in changes) or "default"
     sha, path = io.sha256(data), f"{GENERATED_DIR}/exp3-{name}.npz"
     full = resolve(path)
