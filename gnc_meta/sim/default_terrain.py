@@ -45,7 +45,7 @@ class DefaultTerrain:
     elevation_range_m: tuple[float, float] = (0.0, 380.0)  # paper: "DTM elevations range from 0 to 380m"
     quantum_m: float = 0.1  # stored in decimetres (uint16)
     hills: int = 60  # random Gaussian hills
-    waves: int = 400  # random sinusoids: the rough texture
+    waves: int = 400  # random sinusoids: the texture (as tall as the hills; see drawn_relief)
     south_smooth_m: float = 2500.0  # below this y the texture and hills fade (the smoother southern site)
     # Beyond the recipe: a north-south tilt [m per km of y, zero on the target's row] added to the
     # relief before the rescale to elevation_range_m, to test what a large-scale ramp does.
@@ -146,8 +146,10 @@ def drawn_relief(params: DefaultTerrain, x: np.ndarray, y: np.ndarray, X: np.nda
     gx = np.exp(-(x[None, :] - cx[:, None]) ** 2 / (2 * width[:, None] ** 2))  # (hills, nx)
     gy = amp[:, None] * np.exp(-(y[None, :] - cy[:, None]) ** 2 / (2 * width[:, None] ** 2))  # (hills, ny)
     relief = gy.T @ gx
-    # Rough texture: sinusoids with random directions, wavelengths 30 m to 1 km, amplitude
-    # 1.2 % of the wavelength; sin(a + b) = sin a cos b + cos a sin b splits x from y.
+    # Texture: sinusoids with random directions, wavelengths 30 m to 1 km, amplitude 1.2 % of
+    # the wavelength. Not a fine roughness: the long waves make it about 55 m in standard deviation
+    # before the rescale, near the hills' 70 m and the valley's 70 m (docs/findings.md, map study).
+    # sin(a + b) = sin a cos b + cos a sin b splits x from y.
     if params.texture_seed:  # that seed's stream where its own map draws its texture: past its hills
         rng = np.random.default_rng(params.texture_seed)
         rng.uniform(size=4 * params.hills)
