@@ -14,6 +14,7 @@ RESULTS/<variant>/<policy>/episodes.csv.gz found), titled with that row's mean a
 from __future__ import annotations
 
 import argparse
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +72,7 @@ def plot(variants: list[str], results: list[Path], policy: str, path: Path) -> N
         image = ax.imshow(z, origin="lower", extent=(*VIEW_X_M, *VIEW_Y_M), cmap="terrain", vmin=0, vmax=400)
         ax.add_patch(plt.Rectangle((GROUND_X_M[0], GROUND_Y_M[0]), GROUND_X_M[1] - GROUND_X_M[0],
                                    GROUND_Y_M[1] - GROUND_Y_M[0], fill=False, ls="--", lw=0.8, color="k"))
-        title = variant
+        title = textwrap.fill(variant.replace(",", ", "), 38)
         found = [d / variant / policy / "episodes.csv.gz" for d in results]
         found = [f for f in found if f.exists()]
         if found:
